@@ -1,0 +1,88 @@
+"""Buffers stage: per-pixel reduction of the tracer's lanes (Algorithm 1, line 43).
+
+Normalisation at mixed (silhouette) pixels: every irradiance buffer is the mean over the
+samples of the surface kind it describes, so that each is an unbiased estimate for that
+kind even where a pixel holds both:
+
+* ``E_dir_r``, ``E_ind_r``: real surface, real-only scene; mean over the real samples.
+* ``E_dir_rv``, ``E_ind_rv``: real surface, real + virtual scene; mean over real samples.
+* ``E_dir_v``, ``E_ind_v``: virtual surface, real + virtual scene; mean over virtual samples.
+* ``L_glossy``: Phong-lobe radiance of glossy virtual surfaces; mean over virtual samples.
+
+The paper's single E_rv buffer (sum over all 16 samples / 16) equals
+``M * E_rv + (1 - M) * E_v``. Buffers of a kind a pixel does not hold are 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+BUFFER_DOCS = {
+    "E_dir_r": "direct irradiance at real surfaces, real-only scene (env radiance units x sr)",
+    "E_dir_rv": "direct irradiance at real surfaces, real + virtual scene",
+    "E_ind_r": "one-bounce indirect irradiance at real surfaces, real-only scene",
+    "E_ind_rv": "one-bounce indirect irradiance at real surfaces, real + virtual scene",
+    "E_dir_v": "direct irradiance at virtual surfaces, real + virtual scene",
+    "E_ind_v": "one-bounce indirect irradiance at virtual surfaces, real + virtual scene",
+    "L_glossy": "Phong-lobe reflected radiance of glossy virtual surfaces (env radiance units)",
+    "M": "fraction of primary samples that see a real surface (1 = real pixel)",
+    "k_V": "diffuse albedo of the virtual surface (texture), mean over virtual samples",
+    "position": "mean world-space position of the visible surface (metres)",
+    "normal": "mean world-space unit normal of the visible surface",
+    "dist_dir_min": "minimum hit distance of direct (shadow) rays, metres; inf = none hit",
+    "dist_ind_min": "minimum hit distance of indirect rays, metres; inf = none hit",
+}
+
+IRRADIANCE_BUFFERS = ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv", "E_dir_v", "E_ind_v", "L_glossy")
+
+
+def to_numpy(x, shape_hw) -> np.ndarray:
+    """Dr.Jit per-pixel array (scalar or 3-vector) -> H x W (x 3) float32."""
+    import drjit as dr
+
+    if dr.depth_v(x) > 1:
+        comps = [np.asarray(x[i], dtype=np.float32) for i in range(3)]
+        return np.stack([np.broadcast_to(c, (shape_hw[0] * shape_hw[1],)) for c in comps], -1).reshape(*shape_hw, 3)
+    return np.asarray(x, dtype=np.float32).reshape(shape_hw)
+
+
+def accumulate(prim, lanes, aa: int, secondary: int, shape_hw) -> dict[str, np.ndarray]:
+    """Reduce per-lane samples to per-pixel buffers (see module docstring)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    per_pixel = aa * secondary
+    # One kernel for all lanes: block reductions read materialised arrays, and each would
+    # otherwise re-trace the whole secondary wavefront.
+    dr.eval(lanes)
+    w_real = mi.Float(lanes["is_real"])
+    w_virt = 1.0 - w_real
+    n_real = dr.block_sum(w_real, per_pixel)
+    n_virt = per_pixel - n_real
+
+    def mean(x, weight, count):
+        return dr.block_sum(x * weight, per_pixel) / dr.maximum(count, 1.0)
+
+    glossy = lanes["glossy_dir"] + lanes["glossy_ind"]
+    out = {
+        "E_dir_r": mean(lanes["e_dir_r"], w_real, n_real),
+        "E_dir_rv": mean(lanes["e_dir_rv"], w_real, n_real),
+        "E_ind_r": mean(lanes["e_ind_r"], w_real, n_real),
+        "E_ind_rv": mean(lanes["e_ind_rv"], w_real, n_real),
+        "E_dir_v": mean(lanes["e_dir_rv"], w_virt, n_virt),
+        "E_ind_v": mean(lanes["e_ind_rv"], w_virt, n_virt),
+        "L_glossy": mean(glossy, w_virt, n_virt),
+        "M": n_real / per_pixel,
+        "dist_dir_min": dr.block_reduce(dr.ReduceOp.Min, lanes["dist_dir"], per_pixel),
+        "dist_ind_min": dr.block_reduce(dr.ReduceOp.Min, lanes["dist_ind"], per_pixel),
+    }
+    # Per primary sample quantities.
+    pw_real = mi.Float(prim["is_real"])
+    pw_virt = 1.0 - pw_real
+    ones = pw_real + pw_virt
+    out["k_V"] = dr.block_sum(prim["k_d"] * pw_virt, aa) / dr.maximum(dr.block_sum(pw_virt, aa), 1.0)
+    out["position"] = dr.block_sum(prim["pos"] * ones, aa) / aa
+    normal_sum = dr.block_sum(prim["n"] * ones, aa)
+    out["normal"] = normal_sum / dr.maximum(dr.norm(normal_sum), 1e-12)
+    dr.eval(out)
+    return {k: to_numpy(v, shape_hw) for k, v in out.items()}

@@ -1,0 +1,140 @@
+"""The ``mixray`` command line."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Physically based mixed-reality rendering of RGB-D captures with virtual objects.")
+
+DEVICE_HELP = "Compute backend: 'cpu' (Dr.Jit LLVM, Embree) or 'cuda' (Dr.Jit CUDA, OptiX)."
+
+
+def demo_scene_path() -> Path:
+    """The bundled demo scene, examples/desk/scene.toml in the repository."""
+    path = Path(__file__).resolve().parents[2] / "examples" / "desk" / "scene.toml"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"the demo scene is not at {path}: run mixray from a clone of the repository "
+            "installed with `pip install -e .` (the demo data lives in examples/desk)")
+    return path
+
+
+def _fail(message: str, code: int = 2):
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(code)
+
+
+def run_scene(scene_path: Path, out: Path, seed: Optional[int], filtered: bool, device: str) -> dict:
+    """Load, render and write one scene with a progress bar; returns the report."""
+    from tqdm import tqdm
+
+    from . import backend
+
+    try:
+        backend.use(device)
+    except backend.BackendError as exc:
+        _fail(str(exc))
+    import mixray
+    from .outputs import write_frame
+
+    steps = ["load scene", "set up map, environment, meshes", "trace, filter, composite", "write outputs"]
+    bar = tqdm(total=len(steps), desc=steps[0], unit="stage", file=sys.stderr, disable=None)
+    try:
+        t0 = time.perf_counter()
+        scene = mixray.load_scene(scene_path)
+        t_load = time.perf_counter() - t0
+        bar.update(1)
+        bar.set_description(steps[1])
+        renderer = mixray.Renderer(scene)
+        bar.update(1)
+        bar.set_description(steps[2])
+        frame = renderer.render(seed=seed, filtered=filtered)
+        bar.update(1)
+        bar.set_description(steps[3])
+        report = {
+            "scene": str(scene_path), "device": device, "variant": backend.VARIANTS[device],
+            "resolution": list(frame.composite.shape[1::-1]), "seed": frame.settings["seed"],
+            "settings": frame.settings, "timings_s": {"load_scene": t_load, **frame.timings_s},
+        }
+        t0 = time.perf_counter()
+        write_frame(frame, str(out), report)
+        bar.update(1)
+    except mixray.InputError as exc:
+        bar.close()
+        _fail(str(exc))
+    bar.close()
+    typer.echo(f"wrote {out}/composite.png ({report['resolution'][0]}x{report['resolution'][1]}, "
+               f"trace {frame.timings_s['trace']:.2f} s, write {time.perf_counter() - t0:.2f} s)")
+    return report
+
+
+@app.command()
+def render(
+    scene: Path = typer.Argument(..., help="Scene file (TOML)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
+    seed: Optional[int] = typer.Option(None, help="Random seed (default: the scene's [render] seed)."),
+    no_filter: bool = typer.Option(False, "--no-filter", help="Skip the denoising filter stage."),
+    device: str = typer.Option("cpu", help=DEVICE_HELP),
+):
+    """Render a scene file to composite.png/.exr, buffers.exr, layers.exr and report.json.
+
+    Example: mixray render examples/desk/scene.toml --out out/desk --seed 1
+    """
+    run_scene(scene, out, seed, not no_filter, device)
+
+
+@app.command()
+def demo(
+    out: Path = typer.Option(Path("out/demo"), "--out", "-o", help="Output folder."),
+    device: str = typer.Option("cpu", help=DEVICE_HELP),
+):
+    """Render the bundled demo: Spot on the TUM freiburg2 desk under a CC0 HDR.
+
+    Example: mixray demo --out out/demo
+    """
+    try:
+        path = demo_scene_path()
+    except FileNotFoundError as exc:
+        _fail(str(exc))
+    run_scene(path, out, None, True, device)
+
+
+@app.command()
+def bench(
+    json_path: Path = typer.Option(Path("out/bench.json"), "--json", help="Where to write the JSON results."),
+    scene: Optional[Path] = typer.Option(None, help="Scene file (default: the demo scene)."),
+    repeats: int = typer.Option(5, help="Warm frames to time (the median is reported)."),
+    device: str = typer.Option("cpu", help=DEVICE_HELP),
+    peer: bool = typer.Option(True, help="Also time Mitsuba's path integrator on a mesh of the depth map."),
+):
+    """Time the demo frame at 640x480, 4x4 samples, against the ray-tracing ceiling and a peer.
+
+    Example: mixray bench --json out/bench.json --repeats 5
+    """
+    from . import backend
+    from .bench import run_bench
+
+    try:
+        backend.use(device)
+        result = run_bench(scene or demo_scene_path(), repeats=repeats, peer=peer)
+    except (backend.BackendError, FileNotFoundError) as exc:
+        _fail(str(exc))
+    result["device"] = device
+    os.makedirs(json_path.parent or ".", exist_ok=True)
+    tmp = f"{json_path}.tmp"
+    with open(tmp, "w") as fh:
+        json.dump(result, fh, indent=2)
+    os.replace(tmp, json_path)
+    typer.echo(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,67 @@
+"""Composite stage: differential rendering (SPEC.md, "Compositing").
+
+Units: ``L_cam`` and all outputs are camera units (linear pixel values); irradiance buffers
+are environment units; ``exposure`` converts environment radiance to camera units.
+
+* Real surfaces: L_cam + (k_R / pi)(E_rv - E_r) with the real albedo k_R = pi L_cam / E_r
+  estimated from the image, i.e. L_cam * E_rv / E_r. The ratio is guarded as
+  (E_rv + eps) / (E_r + eps), eps = 1e-3 x the mean real irradiance: where E_r is well
+  above eps this is the ratio; where the real-only irradiance is ~0 (k_R unknowable) it
+  tends to 1 and leaves the plate untouched instead of amplifying noise.
+* Virtual surfaces: exposure * (k_V / pi * E_v + L_glossy).
+* Mixed pixels: M * real + (1 - M) * virtual.
+
+The compositor layers: ``virtual_rgba`` is the virtual objects premultiplied by
+alpha = 1 - M, ``matte`` the per-channel E_rv / E_r over real pixels (shadows and bounce
+light that multiply the plate), so that composite = plate * matte * M + virtual_rgb.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+GUARD_FRACTION = 1e-3
+ASSUMED_REAL_ALBEDO = 0.5
+
+
+def irradiance_ratio(buffers: dict[str, np.ndarray]) -> np.ndarray:
+    """Guarded E_rv / E_r per channel (H x W x 3); 1 where no real surface is seen."""
+    e_r = buffers["E_dir_r"] + buffers["E_ind_r"]
+    e_rv = buffers["E_dir_rv"] + buffers["E_ind_rv"]
+    real = buffers["M"] > 0
+    eps = GUARD_FRACTION * (float(e_r[real].mean()) if real.any() else 1.0) + 1e-12
+    ratio = (e_rv + eps) / (e_r + eps)
+    return np.where(real[..., None], ratio, 1.0).astype(np.float32)
+
+
+def composite(buffers: dict[str, np.ndarray], l_cam: np.ndarray, exposure: float) -> dict[str, np.ndarray]:
+    """Composite (camera units) and the compositor layers."""
+    m = buffers["M"][..., None]
+    matte = irradiance_ratio(buffers)
+    virtual = exposure * (buffers["k_V"] / np.pi * (buffers["E_dir_v"] + buffers["E_ind_v"]) + buffers["L_glossy"])
+    virtual_rgb = (1 - m) * virtual
+    return {
+        "composite": (m * l_cam * matte + virtual_rgb).astype(np.float32),
+        "virtual_rgba": np.concatenate([virtual_rgb, 1 - m], axis=-1).astype(np.float32),
+        "matte": matte,
+    }
+
+
+def estimate_exposure(l_cam: np.ndarray, normal_world: np.ndarray, table, stride: int = 8) -> float:
+    """Exposure ("auto"): camera units per unit of environment radiance.
+
+    Assumes the real surfaces are grey on average (albedo 0.5) and unoccluded: the median
+    over pixels of lum(L_cam) / (0.5 / pi * lum(E(n))), E(n) the environment irradiance
+    for the pixel's normal estimated from the whole 4096-sample table.
+    """
+    from .envmap import LUMINANCE
+
+    n = normal_world[::stride, ::stride].reshape(-1, 3)
+    lum_cam = (l_cam[::stride, ::stride].reshape(-1, 3) @ LUMINANCE)
+    dirs = np.stack([np.asarray(table.direction[i]) for i in range(3)], -1)
+    weight = (np.stack([np.asarray(table.radiance[i]) for i in range(3)], -1) @ LUMINANCE) / np.asarray(table.pdf)
+    e_n = np.maximum(n @ dirs.T, 0.0) @ weight / table.size
+    ok = (e_n > 1e-8 * max(e_n.max(), 1e-30)) & (lum_cam > 0)
+    if not ok.any():
+        return 1.0
+    return float(np.median(lum_cam[ok] / (ASSUMED_REAL_ALBEDO / np.pi * e_n[ok])))

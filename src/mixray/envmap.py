@@ -1,0 +1,194 @@
+"""Environment stage: the HDR environment map and its importance sampling.
+
+Conventions
+-----------
+Equirectangular (lat-long) image, ``u`` (column) and ``v`` (row) in [0, 1]. In the
+environment frame, polar angle theta = pi * v is measured from "up" = -y (OpenCV world:
+y points down) and azimuth phi = 2 pi (u - 1/2) from +z towards +x::
+
+    d_env = (sin(theta) sin(phi), -cos(theta), sin(theta) cos(phi))
+
+so the top row is the zenith and the image centre looks along +z. ``rotation`` (degrees,
+XYZ Euler: about x first, then y, then z, in the fixed world axes) maps the environment
+frame to the world frame: ``d_world = Rz Ry Rx d_env``. ``radiance`` is in environment
+radiance units after multiplying by ``scale``.
+
+Sampling (paper Sec. 5.2, supplementary Sec. 1.1): a piecewise-constant density over the
+lat-long texels proportional to luminance * sin(theta), so that it is a density over solid
+angle; a table of 4096 samples is drawn from it once per map (stratified over the inverse
+CDF) and the renderer picks table entries uniformly at random.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+
+TABLE_SIZE = 4096
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)  # Rec. 709
+
+
+def euler_xyz_matrix(degrees) -> np.ndarray:
+    """3x3 rotation for XYZ Euler angles in degrees (x first, then y, then z; fixed axes)."""
+    ax, ay, az = np.radians(np.asarray(degrees, dtype=np.float64))
+    rx = np.array([[1, 0, 0], [0, np.cos(ax), -np.sin(ax)], [0, np.sin(ax), np.cos(ax)]])
+    ry = np.array([[np.cos(ay), 0, np.sin(ay)], [0, 1, 0], [-np.sin(ay), 0, np.cos(ay)]])
+    rz = np.array([[np.cos(az), -np.sin(az), 0], [np.sin(az), np.cos(az), 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+@dataclass
+class Environment:
+    radiance: np.ndarray  # H x W x 3 float32, env radiance units (scale applied)
+    env_to_world: np.ndarray  # 3 x 3 rotation
+    path: str | None = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.radiance.shape[:2]
+
+
+def validate_radiance(radiance: np.ndarray, path=None, fld="envmap.path") -> None:
+    if radiance.ndim != 3 or radiance.shape[2] != 3 or radiance.shape[0] < 2 or radiance.shape[1] < 2:
+        raise InputError(path, fld, f"expected an RGB lat-long image, got shape {radiance.shape}")
+    bad = ~np.isfinite(radiance)
+    if bad.any():
+        r, c, _ = np.argwhere(bad)[0]
+        raise InputError(path, fld, f"radiance has {int(bad.any(axis=2).sum())} NaN/Inf texels (first at row {r}, column {c})")
+    if radiance.min() < 0:
+        raise InputError(path, fld, f"radiance has negative values (min {radiance.min():g})")
+    if float(radiance.max()) <= 0:
+        raise InputError(path, fld, "radiance is zero everywhere")
+
+
+def make_environment(radiance: np.ndarray, rotation=(0, 0, 0), scale: float = 1.0, path=None) -> Environment:
+    """Environment from a lat-long radiance array (validated), oriented and scaled."""
+    radiance = np.asarray(radiance, dtype=np.float32)
+    if radiance.ndim == 3 and radiance.shape[2] > 3:
+        radiance = radiance[..., :3]
+    validate_radiance(radiance, path)
+    if not (np.isfinite(scale) and scale > 0):
+        raise InputError(path, "envmap.scale", f"scale must be a positive number, got {scale}")
+    return Environment(radiance * np.float32(scale), euler_xyz_matrix(rotation), path)
+
+
+def load_environment(path: str, rotation=(0, 0, 0), scale: float = 1.0) -> Environment:
+    """Read an equirectangular .hdr/.exr radiance map."""
+    if not os.path.isfile(path):
+        raise InputError(path, "envmap.path", "file not found")
+    try:
+        import mitsuba as mi
+
+        radiance = np.array(mi.Bitmap(path).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32, srgb_gamma=False))
+    except Exception as exc:
+        raise InputError(path, "envmap.path", f"cannot read HDR image: {exc}") from exc
+    return make_environment(radiance, rotation, scale, path)
+
+
+def constant_environment(radiance_rgb=(1.0, 1.0, 1.0), size=(32, 64)) -> Environment:
+    """A uniform environment (for furnace tests)."""
+    img = np.ones((*size, 3), np.float32) * np.asarray(radiance_rgb, np.float32)
+    return make_environment(img)
+
+
+def latlong_to_direction(u, v):
+    """Environment-frame unit direction for lat-long coordinates (numpy or Dr.Jit arrays)."""
+    import drjit as dr
+
+    theta, phi = np.pi * v, 2 * np.pi * (u - 0.5)
+    st, ct, sp, cp = dr.sin(theta), dr.cos(theta), dr.sin(phi), dr.cos(phi)
+    return st * sp, -ct, st * cp
+
+
+class EnvSampler:
+    """Dr.Jit importance sampler of an Environment (luminance x sin(theta) texel density)."""
+
+    def __init__(self, env: Environment):
+        import drjit as dr
+        import mitsuba as mi
+
+        self.env = env
+        h, w = env.shape
+        self.height, self.width = h, w
+        sin_theta = np.sin(np.pi * (np.arange(h) + 0.5) / h).astype(np.float32)
+        weight = (env.radiance @ LUMINANCE) * sin_theta[:, None]
+        # A floor keeps every texel with light reachable (coloured texels of ~0 luminance).
+        weight = weight + 1e-6 * float(weight.mean()) * (env.radiance.max(axis=2) > 0)
+        self.distribution = mi.DiscreteDistribution(mi.Float(weight.ravel().astype(np.float32)))
+        flat = env.radiance.reshape(-1, 3)
+        self.texels = mi.Color3f(mi.Float(flat[:, 0]), mi.Float(flat[:, 1]), mi.Float(flat[:, 2]))
+        dr.eval(self.texels)
+
+    def sample(self, u_texel, u_x, u_y):
+        """Draw directions: returns (dir_world, radiance L (env units), pdf per steradian)."""
+        import drjit as dr
+        import mitsuba as mi
+
+        index, _, pmf = self.distribution.sample_reuse_pmf(u_texel)
+        row = index // self.width
+        col = index - row * self.width
+        u = (mi.Float(col) + u_x) / self.width
+        v = (mi.Float(row) + u_y) / self.height
+        dx, dy, dz = latlong_to_direction(u, v)
+        sin_theta = dr.maximum(dr.sqrt(dr.maximum(dx * dx + dz * dz, 0.0)), 1e-7)
+        pdf = pmf * (self.width * self.height) / (2.0 * np.pi * np.pi * sin_theta)
+        from .capture import rotate
+
+        d_world = rotate(self.env.env_to_world, mi.Vector3f(dx, dy, dz))
+        radiance = dr.gather(mi.Color3f, self.texels, index)
+        return d_world, radiance, pdf
+
+    def draw(self, rng):
+        """Fresh independent samples from the continuous density (3 numbers of ``rng``)."""
+        return self.sample(rng.next_float32(), rng.next_float32(), rng.next_float32())
+
+    def table(self, size: int = TABLE_SIZE, seed: int = 0) -> "EnvTable":
+        """Precompute ``size`` importance samples (stratified in the texel CDF)."""
+        import drjit as dr
+        import mitsuba as mi
+
+        rng = mi.PCG32(size, initstate=seed)
+        u_texel = (mi.Float(dr.arange(mi.UInt32, size)) + rng.next_float32()) / size
+        d, radiance, pdf = self.sample(dr.minimum(u_texel, 1 - 2**-24), rng.next_float32(), rng.next_float32())
+        dr.eval(d, radiance, pdf)
+        return EnvTable(d, radiance, pdf, size)
+
+    def eval(self, d_world):
+        """Radiance (env units) seen along world directions (nearest texel)."""
+        import drjit as dr
+        import mitsuba as mi
+
+        from .capture import rotate
+
+        d = rotate(self.env.env_to_world.T, d_world)
+        theta = dr.acos(dr.clip(-d.y, -1.0, 1.0))
+        phi = dr.atan2(d.x, d.z)
+        col = dr.clip(mi.Int32(dr.floor((phi / (2 * np.pi) + 0.5) * self.width)), 0, self.width - 1)
+        row = dr.clip(mi.Int32(dr.floor(theta / np.pi * self.height)), 0, self.height - 1)
+        return dr.gather(mi.Color3f, self.texels, mi.UInt32(row * self.width + col))
+
+
+@dataclass
+class EnvTable:
+    """The precomputed importance samples: world directions, radiance, solid-angle pdf."""
+
+    direction: object  # mi.Vector3f
+    radiance: object  # mi.Color3f, env units
+    pdf: object  # mi.Float, 1/sr
+    size: int
+
+    def draw(self, rng):
+        """get_importance_sample: a table entry picked uniformly (1 number of ``rng``)."""
+        import drjit as dr
+        import mitsuba as mi
+
+        index = dr.minimum(mi.UInt32(rng.next_float32() * self.size), self.size - 1)
+        return (
+            dr.gather(mi.Vector3f, self.direction, index),
+            dr.gather(mi.Color3f, self.radiance, index),
+            dr.gather(mi.Float, self.pdf, index),
+        )

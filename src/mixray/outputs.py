@@ -1,0 +1,76 @@
+"""Outputs stage: images, buffers, compositor layers and the report, written atomically.
+
+Every file is first written under a temporary name in the output folder and renamed into
+place only after all of them were written, so a failure leaves no partial output.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
+
+import numpy as np
+
+from .buffers import BUFFER_DOCS
+from .capture import linear_to_srgb
+
+
+def write_exr(path: str, channels: dict[str, np.ndarray]) -> None:
+    """Multi-channel float EXR (ZIP). Arrays H x W or H x W x 3 / 4 (named .R .G .B .A)."""
+    import OpenEXR
+
+    flat: dict[str, np.ndarray] = {}
+    for name, arr in channels.items():
+        arr = np.ascontiguousarray(arr, dtype=np.float32)
+        if arr.ndim == 2:
+            flat[name] = arr
+        else:
+            for i, c in enumerate("RGBA"[: arr.shape[2]]):
+                flat[f"{name}.{c}" if name else c] = np.ascontiguousarray(arr[..., i])
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, flat) as f:
+        f.write(path)
+
+
+def read_exr(path: str) -> dict[str, np.ndarray]:
+    """Channels of an EXR as name -> H x W float32 arrays (RGB groups split by name)."""
+    import OpenEXR
+
+    with OpenEXR.File(path, separate_channels=True) as f:
+        return {k: np.array(v.pixels, dtype=np.float32) for k, v in f.channels().items()}
+
+
+def write_png(path: str, linear_rgb: np.ndarray) -> None:
+    import imageio.v3 as iio
+
+    iio.imwrite(path, (linear_to_srgb(linear_rgb) * 255 + 0.5).astype(np.uint8), extension=".png")
+
+
+@contextmanager
+def atomic_outputs(out_dir: str):
+    """Yield a staging folder; on success move its files into ``out_dir``, else discard."""
+    os.makedirs(out_dir, exist_ok=True)
+    stage = tempfile.mkdtemp(prefix=".mixray-", dir=out_dir)
+    try:
+        yield stage
+        for name in sorted(os.listdir(stage)):
+            os.replace(os.path.join(stage, name), os.path.join(out_dir, name))
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def write_frame(frame, out_dir: str, report: dict) -> list[str]:
+    """Write composite.png/.exr, buffers.exr, layers.exr and report.json into ``out_dir``."""
+    names = ["composite.png", "composite.exr", "buffers.exr", "layers.exr", "report.json"]
+    with atomic_outputs(out_dir) as stage:
+        write_png(os.path.join(stage, "composite.png"), frame.composite)
+        write_exr(os.path.join(stage, "composite.exr"), {"": frame.composite})
+        write_exr(os.path.join(stage, "buffers.exr"), frame.buffers)
+        write_exr(os.path.join(stage, "layers.exr"), {"virtual": frame.layers["virtual_rgba"], "matte": frame.layers["matte"]})
+        report = {**report, "buffers": BUFFER_DOCS, "files": names}
+        with open(os.path.join(stage, "report.json"), "w") as fh:
+            json.dump(report, fh, indent=2, default=float)
+    return [os.path.join(out_dir, n) for n in names]

@@ -1,0 +1,95 @@
+"""The data flow, stage by stage: capture -> real-world map -> two-mode tracer -> buffers ->
+bandwidth + filter -> composite. ``Renderer`` keeps the per-scene set-up (map, environment
+table, virtual scene) so repeated frames (benchmarks, seeds) do not redo it."""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .composite import composite, estimate_exposure
+from .envmap import EnvSampler
+from .filter import filter_buffers
+from .realworld import RealWorldMap
+from .scene import Scene
+from .tracer import TraceSettings, trace
+from .virtual import VirtualScene
+
+
+@dataclass
+class Frame:
+    composite: np.ndarray  # H x W x 3 float32, linear camera units
+    buffers: dict[str, np.ndarray]  # unfiltered tracer buffers, see buffers.BUFFER_DOCS
+    filtered: dict[str, np.ndarray]  # buffers after the filter stage
+    layers: dict[str, np.ndarray]  # virtual_rgba (premultiplied), matte
+    exposure: float
+    timings_s: dict[str, float] = field(default_factory=dict)
+    settings: dict = field(default_factory=dict)
+
+
+@contextmanager
+def timed(timings: dict, name: str):
+    """Wall time of a stage; Dr.Jit is asynchronous, so synchronise before reading the clock."""
+    import drjit as dr
+
+    dr.sync_thread()
+    t0 = time.perf_counter()
+    yield
+    dr.sync_thread()
+    timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
+
+
+class Renderer:
+    def __init__(self, scene: Scene, env_source: str = "table"):
+        from . import backend
+
+        backend.ensure_variant()
+        self.scene = scene
+        self.setup_timings: dict[str, float] = {}
+        with timed(self.setup_timings, "real_world_map"):
+            self.realmap = RealWorldMap(scene.capture, scene.march)
+        with timed(self.setup_timings, "environment_table"):
+            self.sampler = EnvSampler(scene.environment)
+            self.table = self.sampler.table(seed=scene.trace.seed)
+            # "fresh": independent samples from the continuous density (the paper's baseline).
+            self.env = self.table if env_source == "table" else self.sampler
+        with timed(self.setup_timings, "virtual_scene"):
+            self.virtual = VirtualScene(scene.objects)
+        with timed(self.setup_timings, "exposure"):
+            self.exposure = scene.capture.exposure
+            if self.exposure is None:
+                self.exposure = estimate_exposure(scene.capture.color, self.normal_world(), self.table)
+            self.cam_radiance = self.realmap.radiance_env_units(self.exposure)
+
+    def normal_world(self) -> np.ndarray:
+        n = self.realmap.normal_cam @ self.scene.capture.cam_to_world[:3, :3].T
+        return n.astype(np.float32)
+
+    def render(self, seed: int | None = None, filtered: bool = True, aa: int | None = None,
+               secondary: int | None = None) -> Frame:
+        settings: TraceSettings = replace(self.scene.trace, **{k: v for k, v in
+                                          dict(seed=seed, aa=aa, secondary=secondary).items() if v is not None})
+        timings: dict[str, float] = {}
+        with timed(timings, "trace"):
+            buffers = trace(self.realmap, self.virtual, self.env, self.cam_radiance, settings)
+        with timed(timings, "filter"):
+            fbuf = filter_buffers(buffers) if filtered else dict(buffers)
+        with timed(timings, "composite"):
+            out = composite(fbuf, self.scene.capture.color, self.exposure)
+        return Frame(
+            composite=out["composite"], buffers=buffers, filtered=fbuf,
+            layers={"virtual_rgba": out["virtual_rgba"], "matte": out["matte"]},
+            exposure=float(self.exposure), timings_s={**self.setup_timings, **timings},
+            settings={"aa": settings.aa, "secondary": settings.secondary, "seed": settings.seed,
+                      "filtered": filtered, "exposure": float(self.exposure),
+                      "exposure_source": "auto" if self.scene.capture.exposure is None else "scene",
+                      "march": vars(self.scene.march)},
+        )
+
+
+def render(scene: Scene, seed: int | None = None, filtered: bool = True) -> Frame:
+    """Render one frame of ``scene`` (set-up included)."""
+    return Renderer(scene).render(seed=seed, filtered=filtered)

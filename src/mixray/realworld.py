@@ -1,0 +1,185 @@
+"""Real-world map stage: per-pixel position, normal and depth of the real surface, and
+screen-space ray tracing against it.
+
+From one frame (paper: KinectFusion; here the single-frame path):
+1. holes (depth 0) filled from the nearest measured pixel (Euclidean distance transform);
+2. edge-preserving smoothing: a bilateral filter on z-depth whose range sigma follows the
+   Kinect's depth noise, sigma_z(z) = 2 mm + 6 mm * z^2 (z in metres), so depth steps
+   between objects (centimetres and more) survive while sensor noise is averaged out;
+3. normals from the smoothed depth: cross product of the one-sided differences of the
+   back-projected points, on each axis the side with the smaller depth change (so normals
+   do not straddle depth edges), oriented towards the camera.
+
+Screen-space marching (``march``): the ray is stepped in world space at distances
+``t_k = t_start * growth^k`` (defaults 1 cm, x1.35, 24 steps: up to ~13 m, each step 35 %
+of the distance travelled; 24 steps cost half of 40 at x1.2 and lose ~8 % of the hits, the
+thin features that the coarser steps jump over in the image); at each step the point is projected into the depth map (nearest pixel). A hit is
+a point behind the real surface by less than ``thickness + |dz of the step|`` (the surface
+is assumed ``thickness`` deep, and a step that crosses the surface is caught whatever its
+length); the hit distance is refined linearly between the last point in front and the first
+behind. Leaving the image or passing behind the camera is a miss, as in the paper.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from .capture import Capture, project, rotate, transform_point
+
+BILATERAL_RADIUS_PX = 3
+BILATERAL_SIGMA_PX = 2.0
+
+
+def depth_noise_sigma(z_m: np.ndarray) -> np.ndarray:
+    """Range sigma of the bilateral filter (metres) for z-depth ``z_m`` (metres)."""
+    return 0.002 + 0.006 * z_m * z_m
+
+
+def fill_holes(depth_m: np.ndarray) -> np.ndarray:
+    """Replace zero depth by the nearest measured depth."""
+    holes = depth_m <= 0
+    if not holes.any():
+        return depth_m.astype(np.float32)
+    idx = ndimage.distance_transform_edt(holes, return_distances=False, return_indices=True)
+    return depth_m[tuple(idx)].astype(np.float32)
+
+
+def bilateral_depth(depth_m: np.ndarray, radius: int = BILATERAL_RADIUS_PX, sigma_px: float = BILATERAL_SIGMA_PX) -> np.ndarray:
+    """Edge-preserving smoothing of a hole-free depth map (vectorised over window offsets)."""
+    pad = np.pad(depth_m, radius, mode="edge")
+    h, w = depth_m.shape
+    inv_two_var_r = 1.0 / (2.0 * depth_noise_sigma(depth_m) ** 2)
+    num = np.zeros_like(depth_m)
+    den = np.zeros_like(depth_m)
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            nb = pad[radius + dy: radius + dy + h, radius + dx: radius + dx + w]
+            wgt = np.exp(-(dx * dx + dy * dy) / (2 * sigma_px**2) - (nb - depth_m) ** 2 * inv_two_var_r)
+            num += wgt * nb
+            den += wgt
+    return (num / den).astype(np.float32)
+
+
+def backproject(depth_m: np.ndarray, intr) -> np.ndarray:
+    """Camera-frame points (H x W x 3, metres) of a z-depth map."""
+    h, w = depth_m.shape
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    return np.stack([(u - intr.cx) / intr.fx * depth_m, (v - intr.cy) / intr.fy * depth_m, depth_m], axis=-1)
+
+
+def normals_from_points(points: np.ndarray) -> np.ndarray:
+    """Unit normals (camera frame) facing the camera, from one-sided differences."""
+
+    def one_sided(axis):
+        fwd = np.roll(points, -1, axis=axis) - points
+        bwd = points - np.roll(points, 1, axis=axis)
+        # Borders: use the difference that stays inside the image.
+        first = [slice(None)] * 3
+        last = [slice(None)] * 3
+        first[axis], last[axis] = 0, -1
+        bwd[tuple(first)] = fwd[tuple(first)]
+        fwd[tuple(last)] = bwd[tuple(last)]
+        use_fwd = np.abs(fwd[..., 2]) <= np.abs(bwd[..., 2])
+        return np.where(use_fwd[..., None], fwd, bwd)
+
+    n = np.cross(one_sided(1), one_sided(0))
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+    facing = np.sum(n * points, axis=-1) > 0
+    n[facing] *= -1
+    return n.astype(np.float32)
+
+
+@dataclass
+class MarchSettings:
+    t_start_m: float = 0.01
+    growth: float = 1.35
+    steps: int = 24
+    thickness_m: float = 0.03
+    near_m: float = 0.05
+
+
+class RealWorldMap:
+    """The real-world map of one frame, on the Dr.Jit device."""
+
+    def __init__(self, capture: Capture, march: MarchSettings | None = None):
+        import drjit as dr
+        import mitsuba as mi
+
+        self.capture = capture
+        self.intr = capture.intrinsics
+        self.cam_to_world = capture.cam_to_world
+        self.world_to_cam = np.linalg.inv(capture.cam_to_world)
+        self.height, self.width = capture.shape
+        self.settings = march or MarchSettings()
+        self.depth_filled_m = bilateral_depth(fill_holes(capture.depth_m))
+        self.normal_cam = normals_from_points(backproject(self.depth_filled_m, self.intr))
+        self.z = mi.Float(self.depth_filled_m.ravel())
+        n = self.normal_cam.reshape(-1, 3)
+        self.normal_world = rotate(self.cam_to_world, mi.Vector3f(mi.Float(n[:, 0]), mi.Float(n[:, 1]), mi.Float(n[:, 2])))
+        dr.eval(self.z, self.normal_world)
+
+    def radiance_env_units(self, exposure: float):
+        """L_cam / exposure per pixel: real (diffuse) surface radiance in environment units."""
+        import mitsuba as mi
+
+        c = self.capture.color.reshape(-1, 3) / np.float32(exposure)
+        return mi.Color3f(mi.Float(c[:, 0]), mi.Float(c[:, 1]), mi.Float(c[:, 2]))
+
+    @property
+    def shape_hw(self) -> tuple[int, int]:
+        return self.height, self.width
+
+    def pixel_index(self, u, v, active):
+        """Nearest pixel of continuous (u, v) and whether it lies inside the image."""
+        import drjit as dr
+        import mitsuba as mi
+
+        col, row = mi.Int32(dr.round(u)), mi.Int32(dr.round(v))
+        inside = active & (col >= 0) & (col < self.width) & (row >= 0) & (row < self.height)
+        return mi.UInt32(dr.select(inside, row * self.width + col, 0)), inside
+
+    def lookup(self, pixel, dir_cam_z, origin, direction, active):
+        """real_world_map: distance along the ray, world position and normal at ``pixel``."""
+        import drjit as dr
+        import mitsuba as mi
+
+        z = dr.gather(mi.Float, self.z, pixel, active)
+        t = z / dir_cam_z
+        return t, origin + t * direction, dr.gather(mi.Vector3f, self.normal_world, pixel, active)
+
+    def march(self, origin_world, dir_world, active):
+        """trace_ss_ray: (hit, distance t in metres or +inf, hit pixel index)."""
+        import drjit as dr
+        import mitsuba as mi
+
+        s = self.settings
+        o = transform_point(self.world_to_cam, origin_world)
+        d = rotate(self.world_to_cam, dir_world)
+
+        def cond(i, t, t_prev, dz_prev, t_hit, live):
+            return live
+
+        def body(i, t, t_prev, dz_prev, t_hit, live):
+            p = o + t * d
+            in_front = p.z > s.near_m
+            u, v = project(self.intr, p)
+            pixel, inside = self.pixel_index(u, v, live & in_front)
+            dz = p.z - dr.gather(mi.Float, self.z, pixel, inside)
+            step_dz = dr.abs(d.z) * (t - t_prev)
+            hit = inside & (dz > 0) & (dz < s.thickness_m + step_dz)
+            crossed = hit & (dz_prev < 0)
+            refined = t_prev + (t - t_prev) * (-dz_prev) / dr.maximum(dz - dz_prev, 1e-9)
+            t_hit = dr.select(hit, dr.select(crossed, refined, t), t_hit)
+            i += 1
+            live = inside & ~hit & (i < s.steps)
+            return i, t * s.growth, t, dz, t_hit, live
+
+        init = (mi.UInt32(0), mi.Float(s.t_start_m), mi.Float(0.0), mi.Float(0.0), mi.Float(dr.inf), mi.Bool(active))
+        _, _, _, _, t_hit, _ = dr.while_loop(init, cond, body, labels=("i", "t", "t_prev", "dz_prev", "t_hit", "live"))
+        hit = active & dr.isfinite(t_hit)
+        u, v = project(self.intr, o + t_hit * d)
+        pixel, _ = self.pixel_index(u, v, hit)
+        return hit, t_hit, pixel

@@ -1,0 +1,203 @@
+"""Scene files (TOML): parsing and validation, before any rendering work starts.
+
+Every error names the file and the field (``InputError``). Relative paths resolve against
+the scene file's folder. See README.md for the format.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .capture import Capture, Intrinsics, load_color, load_depth, pose_to_matrix
+from .envmap import Environment, load_environment
+from .errors import InputError
+from .realworld import MarchSettings
+from .tracer import TraceSettings
+from .virtual import Material, VirtualObject, load_shape, mesh_shape, object_transform
+
+SCHEMA = {
+    "": {"capture", "envmap", "object", "render"},
+    "capture": {"color", "depth", "depth_scale", "intrinsics", "pose", "exposure"},
+    "envmap": {"path", "rotation", "scale"},
+    "object": {"mesh", "translate", "rotate", "scale", "material", "name"},
+    "material": {"type", "albedo", "texture", "exponent", "specular"},
+    "render": {"aa", "secondary", "seed", "ss_steps", "ss_growth", "ss_thickness", "ss_start"},
+}
+
+
+@dataclass
+class Scene:
+    capture: Capture
+    environment: Environment
+    objects: list[VirtualObject]
+    trace: TraceSettings = field(default_factory=TraceSettings)
+    march: MarchSettings = field(default_factory=MarchSettings)
+    path: str | None = None
+
+
+class _Fields:
+    """Typed access to one TOML table with file/field-naming errors."""
+
+    def __init__(self, file: str, prefix: str, table: dict, schema: str):
+        if not isinstance(table, dict):
+            raise InputError(file, prefix, "must be a table")
+        unknown = sorted(set(table) - SCHEMA[schema])
+        if unknown:
+            raise InputError(file, f"{prefix}.{unknown[0]}" if prefix else unknown[0],
+                             f"unknown key; allowed here: {sorted(SCHEMA[schema])}")
+        self.file, self.prefix, self.table = file, prefix, table
+
+    def name(self, key):
+        return f"{self.prefix}.{key}" if self.prefix else key
+
+    def error(self, key, message):
+        return InputError(self.file, self.name(key), message)
+
+    def has(self, key):
+        return key in self.table
+
+    def number(self, key, default=None, positive=False, integer=False, minimum=None):
+        if key not in self.table:
+            if default is None:
+                raise self.error(key, "missing")
+            return default
+        v = self.table[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise self.error(key, f"expected a finite number, got {v!r}")
+        if integer and int(v) != v:
+            raise self.error(key, f"expected an integer, got {v!r}")
+        if positive and v <= 0:
+            raise self.error(key, f"must be positive, got {v!r}")
+        if minimum is not None and v < minimum:
+            raise self.error(key, f"must be >= {minimum}, got {v!r}")
+        return int(v) if integer else float(v)
+
+    def vector(self, key, length, default=None):
+        if key not in self.table:
+            if default is None:
+                raise self.error(key, "missing")
+            return tuple(default)
+        v = self.table[key]
+        if (not isinstance(v, list) or len(v) != length
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
+            raise self.error(key, f"expected a list of {length} numbers, got {v!r}")
+        if not all(math.isfinite(x) for x in v):
+            raise self.error(key, f"values must be finite, got {v!r}")
+        return tuple(float(x) for x in v)
+
+    def path(self, key, base):
+        if key not in self.table:
+            raise self.error(key, "missing")
+        v = self.table[key]
+        if not isinstance(v, str) or not v:
+            raise self.error(key, f"expected a file path, got {v!r}")
+        p = v if os.path.isabs(v) else os.path.join(base, v)
+        if not os.path.isfile(p):
+            raise InputError(p, self.name(key), "file not found")
+        return os.path.normpath(p)
+
+
+def _capture(f: _Fields, base: str) -> Capture:
+    color_path, depth_path = f.path("color", base), f.path("depth", base)
+    intr = f.vector("intrinsics", 4)
+    intrinsics = Intrinsics(*intr)
+    intrinsics.validate(f.file, f.name("intrinsics"))
+    exposure = f.table.get("exposure", 1.0)
+    if exposure == "auto":
+        exposure = None
+    else:
+        exposure = f.number("exposure", positive=True)
+    pose = np.eye(4)
+    if f.has("pose"):
+        try:
+            pose = pose_to_matrix(f.vector("pose", 7))
+        except ValueError as exc:
+            raise f.error("pose", str(exc)) from exc
+    capture = Capture(
+        color=load_color(color_path),
+        depth_m=load_depth(depth_path, f.number("depth_scale", 5000.0, positive=True)),
+        intrinsics=intrinsics, cam_to_world=pose, exposure=exposure,
+        color_path=color_path, depth_path=depth_path,
+    )
+    capture.validate(f.file)
+    return capture
+
+
+def _material(f: _Fields, base: str) -> Material:
+    mtype = f.table.get("type", "diffuse")
+    if mtype not in ("diffuse", "phong"):
+        raise f.error("type", f"unknown material type {mtype!r}: use 'diffuse' or 'phong'")
+    m = Material(type=mtype)
+    if f.has("texture"):
+        m.texture = f.path("texture", base)
+    m.albedo = f.vector("albedo", 3, default=m.albedo)
+    if any(not 0 <= a <= 1 for a in m.albedo):
+        raise f.error("albedo", f"albedo must lie in [0, 1], got {m.albedo}")
+    if mtype == "phong":
+        m.exponent = f.number("exponent", m.exponent, positive=True)
+        m.specular = f.vector("specular", 3, default=(0.5, 0.5, 0.5))
+        if any(s < 0 for s in m.specular) or max(m.albedo) + max(m.specular) > 1 + 1e-6:
+            raise f.error("specular", f"need specular >= 0 and albedo + specular <= 1 (energy), got {m.specular}")
+    elif f.has("exponent") or f.has("specular"):
+        raise f.error("exponent" if f.has("exponent") else "specular", "only 'phong' materials take exponent/specular")
+    return m
+
+
+def _object(f: _Fields, base: str, index: int) -> VirtualObject:
+    path = f.path("mesh", base)
+    scale = f.table.get("scale", 1.0)
+    scale = f.vector("scale", 3) if isinstance(scale, list) else f.number("scale", 1.0, positive=True)
+    to_world = object_transform(f.vector("translate", 3, (0, 0, 0)), f.vector("rotate", 3, (0, 0, 0)), scale)
+    label = f.table.get("name", f.prefix)
+    if not isinstance(label, str):
+        raise f.error("name", f"expected a string, got {label!r}")
+    mat = _material(_Fields(f.file, f"{f.prefix}.material", f.table.get("material", {}), "material"), base)
+    obj = VirtualObject(shape=mesh_shape(path, to_world, f.name("mesh")), material=mat, name=f.prefix,
+                        source=f.file, label=label)
+    load_shape(obj)  # empty / unreadable meshes fail now, before rendering
+    return obj
+
+
+def load_scene(path: str | os.PathLike) -> Scene:
+    """Parse and validate a scene file; loads every input it names."""
+    from . import backend
+
+    backend.ensure_variant()
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise InputError(path, None, "scene file not found")
+    try:
+        with open(path, "rb") as fh:
+            doc = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(path, None, f"invalid TOML: {exc}") from exc
+    base = os.path.dirname(os.path.abspath(path))
+    _Fields(path, "", doc, "")  # unknown top-level keys
+    for required in ("capture", "envmap"):
+        if required not in doc:
+            raise InputError(path, required, "missing table")
+    capture = _capture(_Fields(path, "capture", doc["capture"], "capture"), base)
+    env_f = _Fields(path, "envmap", doc["envmap"], "envmap")
+    environment = load_environment(env_f.path("path", base), env_f.vector("rotation", 3, (0, 0, 0)),
+                                   env_f.number("scale", 1.0, positive=True))
+    objects_doc = doc.get("object", [])
+    if not isinstance(objects_doc, list):
+        raise InputError(path, "object", "use [[object]] tables")
+    objects = [_object(_Fields(path, f"object[{i}]", o, "object"), base, i) for i, o in enumerate(objects_doc)]
+    r = _Fields(path, "render", doc.get("render", {}), "render")
+    trace = TraceSettings(aa=r.number("aa", 4, integer=True, minimum=1),
+                          secondary=r.number("secondary", 4, integer=True, minimum=1),
+                          seed=r.number("seed", 0, integer=True, minimum=0))
+    d = MarchSettings()
+    march = MarchSettings(t_start_m=r.number("ss_start", d.t_start_m, positive=True),
+                          growth=r.number("ss_growth", d.growth, positive=True),
+                          steps=r.number("ss_steps", d.steps, integer=True, minimum=1),
+                          thickness_m=r.number("ss_thickness", d.thickness_m, positive=True))
+    if march.growth <= 1:
+        raise r.error("ss_growth", f"must be > 1, got {march.growth}")
+    return Scene(capture, environment, objects, trace, march, path)

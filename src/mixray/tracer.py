@@ -1,0 +1,226 @@
+"""Two-mode tracer: Algorithm 1 of the supplementary as Dr.Jit wavefront programs.
+
+Virtual geometry is ray traced by Mitsuba (``trace_*_optix``: Embree on CPU, OptiX on
+CUDA); real geometry is ray traced in screen space against the real-world map
+(``trace_ss_*``). The per-pixel loops of Algorithm 1 become two wavefronts: one lane per
+primary (anti-aliasing) sample for lines 3-12, one lane per secondary sample for lines
+13-41, followed by block reductions per pixel (line 43).
+
+Estimators (E = irradiance, env radiance units; a white furnace of radiance L gives pi L):
+* direct, per secondary sample: L_env cos(theta) / pdf for a table sample (lines 15-25);
+* indirect: L_ind cos(theta) / pdf for the BRDF-sampled direction. Diffuse surfaces use a
+  cosine hemisphere (the weight is pi, as Algorithm 1's ``E += L_ind`` implies up to that
+  constant); glossy virtual surfaces use a one-sample mixture, half cosine, half Phong lobe,
+  with the mixture pdf, so both the diffuse irradiance and the glossy radiance stay
+  unbiased. Escaped indirect rays add nothing (environment light is counted in direct).
+* a virtual indirect hit is shaded diffusely by one secondary shadow ray towards a table
+  sample, tested against virtual and real geometry; a real (screen-space) hit takes its
+  radiance from the camera image, L_cam / exposure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .buffers import accumulate
+from .capture import camera_rays
+
+SEED_PRIMARY = 0x5EED_0001
+SEED_SECONDARY = 0x5EED_0002
+
+
+@dataclass
+class TraceSettings:
+    aa: int = 4  # primary (anti-aliasing) samples per pixel
+    secondary: int = 4  # secondary samples per primary sample
+    seed: int = 0
+    lobe_probability: float = 0.5  # share of Phong-lobe directions on glossy virtual surfaces
+
+
+def _offset(pos, n, dist):
+    """Ray origin pushed off the surface: 1 mm plus 0.1 % of the camera distance."""
+    return pos + n * (1e-3 + 1e-3 * dist)
+
+
+def _rng(size: int, seed: int, stream: int):
+    import mitsuba as mi
+    import drjit as dr
+
+    state = mi.UInt64((int(seed) * 0x9E3779B97F4A7C15 + stream) % 2**64)
+    return mi.PCG32(size, initstate=state, initseq=mi.UInt64(dr.arange(mi.UInt32, size)))
+
+
+def subpixel_positions(pixel, sub, aa: int, width: int, rng):
+    """Stratified (k x k when aa = k^2, else random) sample positions, OpenCV pixel centres."""
+    import mitsuba as mi
+
+    row = pixel // width
+    col = pixel - row * width
+    k = int(round(np.sqrt(aa)))
+    if k * k == aa:
+        sx = mi.Float(sub % k)
+        sy = mi.Float(sub // k)
+        px = mi.Float(col) - 0.5 + (sx + rng.next_float32()) / k
+        py = mi.Float(row) - 0.5 + (sy + rng.next_float32()) / k
+    else:
+        px = mi.Float(col) - 0.5 + rng.next_float32()
+        py = mi.Float(row) - 0.5 + rng.next_float32()
+    return px, py
+
+
+def trace_primary(realmap, virtual, settings: TraceSettings):
+    """Lines 3-12: per primary sample, the visible surface and whether it is real."""
+    import drjit as dr
+    import mitsuba as mi
+
+    n_pixels = realmap.width * realmap.height
+    n_lanes = n_pixels * settings.aa
+    lane = dr.arange(mi.UInt32, n_lanes)
+    pixel = lane // settings.aa
+    rng = _rng(n_lanes, settings.seed, SEED_PRIMARY)
+    px, py = subpixel_positions(pixel, lane % settings.aa, settings.aa, realmap.width, rng)
+    origin, direction, dir_cam_z = camera_rays(realmap.intr, realmap.cam_to_world, px, py)
+    ray = mi.Ray3f(origin, direction)
+
+    si = virtual.intersect(ray, mi.Bool(True))  # trace_primary_ray_optix
+    depth_v = dr.select(si.is_valid(), si.t, dr.inf)
+    depth_r, pos_r, n_r = realmap.lookup(pixel, dir_cam_z, origin, direction, mi.Bool(True))
+    is_real = depth_r < depth_v  # also true where no virtual surface was hit
+
+    n_v = si.sh_frame.n
+    n_v = dr.select(dr.dot(n_v, direction) > 0, -n_v, n_v)  # two-sided virtual surfaces
+    k_d, k_s, exponent, glossy = virtual.material(si, ~is_real & si.is_valid())
+    prim = dict(
+        is_real=is_real,
+        pos=dr.select(is_real, pos_r, si.p),
+        n=dr.select(is_real, n_r, n_v),
+        wo=-direction,
+        dist=dr.select(is_real, depth_r, depth_v),
+        k_d=k_d, k_s=k_s, exponent=exponent, glossy=glossy & ~is_real,
+    )
+    dr.eval(prim)
+    return prim
+
+
+def phong_lobe(wo, n, wi, exponent):
+    """cos^n(alpha) of the modified Phong lobe, alpha between wi and the mirror of wo."""
+    import drjit as dr
+
+    r = 2 * dr.dot(n, wo) * n - wo
+    return dr.power(dr.maximum(dr.dot(r, wi), 0.0), exponent), r
+
+
+def sample_brdf(wo, n, exponent, lobe_prob, rng):
+    """sample_BRDF: cosine hemisphere, or with probability ``lobe_prob`` the Phong lobe.
+
+    Returns (direction, mixture pdf per steradian, cos(theta) with the normal).
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    u_choice, u1, u2 = rng.next_float32(), rng.next_float32(), rng.next_float32()
+    d_cos = mi.Frame3f(n).to_world(mi.warp.square_to_cosine_hemisphere(mi.Point2f(u1, u2)))
+    _, r = phong_lobe(wo, n, n, exponent)
+    cos_alpha = dr.power(u1, 1.0 / (exponent + 1.0))
+    sin_alpha = dr.sqrt(dr.maximum(1.0 - cos_alpha * cos_alpha, 0.0))
+    phi = 2 * np.pi * u2
+    d_lobe = mi.Frame3f(r).to_world(mi.Vector3f(sin_alpha * dr.cos(phi), sin_alpha * dr.sin(phi), cos_alpha))
+    wi = dr.normalize(dr.select(u_choice < lobe_prob, d_lobe, d_cos))
+    cos_theta = dr.dot(n, wi)
+    lobe, _ = phong_lobe(wo, n, wi, exponent)
+    pdf = (1 - lobe_prob) * dr.maximum(cos_theta, 0.0) / np.pi + lobe_prob * (exponent + 1) / (2 * np.pi) * lobe
+    return wi, pdf, cos_theta
+
+
+def phong_specular(k_s, exponent, lobe):
+    """Specular part of the modified Phong BRDF, k_s (n + 2) / (2 pi) cos^n(alpha)."""
+    return k_s * ((exponent + 2) / (2 * np.pi) * lobe)
+
+
+def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSettings):
+    """Lines 13-41 for every secondary sample; returns per-lane contributions."""
+    import drjit as dr
+    import mitsuba as mi
+
+    n_primary = dr.width(prim["dist"])
+    n_lanes = n_primary * settings.secondary
+    lane = dr.arange(mi.UInt32, n_lanes)
+    parent = lane // settings.secondary
+    p = {k: dr.gather(type(v), v, parent) for k, v in prim.items()}
+    rng = _rng(n_lanes, settings.seed, SEED_SECONDARY)
+    is_real, pos, n, wo = p["is_real"], p["pos"], p["n"], p["wo"]
+    origin = _offset(pos, n, p["dist"])
+    zero = mi.Color3f(0.0)
+    d_env, l_env, pdf_env = env.draw(rng)  # line 15-16: get_importance_sample, L_env
+    lobe_prob = dr.select(p["glossy"], settings.lobe_probability, 0.0)
+    wi, pdf_i, cos_i = sample_brdf(wo, n, p["exponent"], lobe_prob, rng)  # line 27
+    env_secondary = env.draw(rng)  # shades a virtual indirect hit (line 28)
+    # Materialise what every ray cast below reads, so that no cast recomputes it.
+    dr.eval(p, origin, d_env, l_env, pdf_env, wi, pdf_i, cos_i, env_secondary)
+
+    # --- Direct illumination (lines 14-25)
+    cos_env = dr.dot(n, d_env)
+    lit = cos_env > 0
+    shadow_ray = mi.Ray3f(origin, d_env)
+    hit_dist_v = virtual.hit_distance(shadow_ray, lit)  # trace_optix_sray
+    hit_r, hit_dist_r, _ = realmap.march(origin, d_env, lit)  # trace_ss_sray
+    e_sample = l_env * (dr.maximum(cos_env, 0.0) / pdf_env)
+    unoccluded_r = lit & ~hit_r
+    unoccluded_rv = unoccluded_r & ~dr.isfinite(hit_dist_v)
+    out = dict(
+        is_real=is_real,
+        e_dir_r=dr.select(is_real & unoccluded_r, e_sample, zero),
+        e_dir_rv=dr.select(unoccluded_rv, e_sample, zero),
+        dist_dir=dr.select(lit, dr.minimum(hit_dist_v, hit_dist_r), dr.inf),
+    )
+    lobe_env, _ = phong_lobe(wo, n, d_env, p["exponent"])
+    out["glossy_dir"] = dr.select(p["glossy"] & unoccluded_rv, phong_specular(p["k_s"], p["exponent"], lobe_env) * e_sample, zero)
+
+    # --- Indirect illumination (lines 26-40)
+    valid = (cos_i > 0) & (pdf_i > 0)
+    ray_ind = mi.Ray3f(origin, wi)
+    hit_dist_v, l_ind_v = trace_optix_iray(ray_ind, valid, realmap, virtual, env_secondary)
+    hit_r, hit_dist_r, hit_pixel = realmap.march(origin, wi, valid)  # trace_ss_iray
+    l_ind_r = dr.gather(mi.Color3f, cam_radiance, hit_pixel, hit_r)
+    nearest_virtual = dr.isfinite(hit_dist_v) & (hit_dist_v < hit_dist_r)
+    # Nearer hit wins; only-virtual / only-real hits and misses are the cases line 37 omits.
+    l_ind_rv = dr.select(nearest_virtual, l_ind_v, dr.select(hit_r, l_ind_r, zero))
+    weight = dr.select(valid, cos_i / dr.maximum(pdf_i, 1e-20), 0.0)
+    out["e_ind_rv"] = l_ind_rv * weight
+    out["e_ind_r"] = dr.select(is_real & hit_r, l_ind_r * weight, zero)
+    out["dist_ind"] = dr.select(valid, dr.minimum(hit_dist_v, hit_dist_r), dr.inf)
+    lobe_i, _ = phong_lobe(wo, n, wi, p["exponent"])
+    out["glossy_ind"] = dr.select(p["glossy"], phong_specular(p["k_s"], p["exponent"], lobe_i) * l_ind_rv * weight, zero)
+    return out
+
+
+def trace_optix_iray(ray, active, realmap, virtual, env_sample):
+    """Virtual indirect hit: distance and outgoing radiance (env units), shaded diffusely
+    by a secondary shadow ray towards ``env_sample`` = (direction, L_env, pdf), a table
+    sample, tested against virtual and real occluders."""
+    import drjit as dr
+    import mitsuba as mi
+
+    si = virtual.intersect(ray, active)
+    hit = active & si.is_valid()
+    n = si.sh_frame.n
+    n = dr.select(dr.dot(n, ray.d) > 0, -n, n)
+    k_d, _, _, _ = virtual.material(si, hit)
+    d_env, l_env, pdf_env = env_sample
+    cos_env = dr.dot(n, d_env)
+    lit = hit & (cos_env > 0)
+    origin = _offset(si.p, n, si.t)
+    blocked_v = dr.isfinite(virtual.hit_distance(mi.Ray3f(origin, d_env), lit))
+    blocked_r, _, _ = realmap.march(origin, d_env, lit & ~blocked_v)
+    visible = lit & ~blocked_v & ~blocked_r
+    radiance = dr.select(visible, k_d * l_env * (cos_env / (np.pi * pdf_env)), mi.Color3f(0.0))
+    return dr.select(hit, si.t, dr.inf), radiance
+
+
+def trace(realmap, virtual, env, cam_radiance, settings: TraceSettings):
+    """Run Algorithm 1 over the whole frame and return the per-pixel buffers (numpy)."""
+    prim = trace_primary(realmap, virtual, settings)
+    lanes = trace_secondary(prim, realmap, virtual, env, cam_radiance, settings)
+    return accumulate(prim, lanes, settings.aa, settings.secondary, realmap.shape_hw)
