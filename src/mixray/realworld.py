@@ -17,7 +17,12 @@ thin features that the coarser steps jump over in the image); at each step the p
 a point behind the real surface by less than ``thickness + |dz of the step|`` (the surface
 is assumed ``thickness`` deep, and a step that crosses the surface is caught whatever its
 length); the hit distance is refined linearly between the last point in front and the first
-behind. Leaving the image or passing behind the camera is a miss, as in the paper.
+behind. Depth is looked up at the nearest pixel, so a point just above a slanted surface
+can seem behind the pixel's centre depth; "behind" is therefore measured from the far
+bound of the pixel's surface, z + slack, slack = half the depth change across the pixel
+(the smaller one-sided difference per axis, so that depth edges keep their occluders;
+at most 25 cm) + 0.1 % of z.
+Leaving the image or passing behind the camera is a miss, as in the paper.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from .capture import Capture, project, rotate, transform_point
 
 BILATERAL_RADIUS_PX = 3
 BILATERAL_SIGMA_PX = 2.0
+MAX_PIXEL_SLACK_M = 0.25
 
 
 def depth_noise_sigma(z_m: np.ndarray) -> np.ndarray:
@@ -61,6 +67,22 @@ def bilateral_depth(depth_m: np.ndarray, radius: int = BILATERAL_RADIUS_PX, sigm
             num += wgt * nb
             den += wgt
     return (num / den).astype(np.float32)
+
+
+def pixel_depth_slack(depth_m: np.ndarray) -> np.ndarray:
+    """How far (metres) the surface inside a pixel can lie behind the pixel-centre depth.
+
+    Half the depth change to the neighbours on each axis, taking the smaller of the two
+    one-sided differences so that a depth edge (where one side jumps) adds nothing.
+    """
+    def smaller_one_sided(axis):
+        step = np.abs(np.diff(depth_m, axis=axis))
+        inf = np.full_like(np.take(step, [0], axis=axis), np.inf)
+        # Image borders have one neighbour only on that axis: use it.
+        return np.minimum(np.concatenate([step, inf], axis=axis), np.concatenate([inf, step], axis=axis))
+
+    gx, gy = smaller_one_sided(1), smaller_one_sided(0)
+    return (np.minimum(0.5 * (gx + gy), MAX_PIXEL_SLACK_M) + 1e-3 * depth_m).astype(np.float32)
 
 
 def backproject(depth_m: np.ndarray, intr) -> np.ndarray:
@@ -117,9 +139,12 @@ class RealWorldMap:
         self.depth_filled_m = bilateral_depth(fill_holes(capture.depth_m))
         self.normal_cam = normals_from_points(backproject(self.depth_filled_m, self.intr))
         self.z = mi.Float(self.depth_filled_m.ravel())
+        self.z_far = mi.Float((self.depth_filled_m + pixel_depth_slack(self.depth_filled_m)).ravel())
         n = self.normal_cam.reshape(-1, 3)
         self.normal_world = rotate(self.cam_to_world, mi.Vector3f(mi.Float(n[:, 0]), mi.Float(n[:, 1]), mi.Float(n[:, 2])))
-        dr.eval(self.z, self.normal_world)
+        p = backproject(self.depth_filled_m, self.intr).reshape(-1, 3)
+        self.position_world = transform_point(self.cam_to_world, mi.Point3f(mi.Float(p[:, 0]), mi.Float(p[:, 1]), mi.Float(p[:, 2])))
+        dr.eval(self.z, self.z_far, self.normal_world, self.position_world)
 
     def radiance_env_units(self, exposure: float):
         """L_cam / exposure per pixel: real (diffuse) surface radiance in environment units."""
@@ -146,9 +171,16 @@ class RealWorldMap:
         import drjit as dr
         import mitsuba as mi
 
-        z = dr.gather(mi.Float, self.z, pixel, active)
-        t = z / dir_cam_z
-        return t, origin + t * direction, dr.gather(mi.Vector3f, self.normal_world, pixel, active)
+        n = dr.gather(mi.Vector3f, self.normal_world, pixel, active)
+        t_centre = dr.gather(mi.Float, self.z, pixel, active) / dir_cam_z
+        # A sub-pixel ray meets the pixel's tangent plane, not the pixel-centre depth: on a
+        # slanted surface the latter would put the point up to half a pixel's depth change
+        # under the surface, where its secondary rays would hit the surface itself.
+        centre = dr.gather(mi.Point3f, self.position_world, pixel, active)
+        cos_dn = dr.dot(direction, n)
+        t_plane = dr.dot(centre - origin, n) / dr.select(dr.abs(cos_dn) > 1e-3, cos_dn, -1e-3)
+        t = dr.clip(t_plane, 0.8 * t_centre, 1.25 * t_centre)
+        return t, origin + t * direction, n
 
     def march(self, origin_world, dir_world, active):
         """trace_ss_ray: (hit, distance t in metres or +inf, hit pixel index)."""
@@ -167,7 +199,7 @@ class RealWorldMap:
             in_front = p.z > s.near_m
             u, v = project(self.intr, p)
             pixel, inside = self.pixel_index(u, v, live & in_front)
-            dz = p.z - dr.gather(mi.Float, self.z, pixel, inside)
+            dz = p.z - dr.gather(mi.Float, self.z_far, pixel, inside)
             step_dz = dr.abs(d.z) * (t - t_prev)
             hit = inside & (dz > 0) & (dz < s.thickness_m + step_dz)
             crossed = hit & (dz_prev < 0)

@@ -1,0 +1,189 @@
+"""Analytic checks of the two-mode tracer (Algorithm 1).
+
+Every Monte Carlo comparison is split in two, each with its own error:
+* the render against the exact expectation *given the 4096-sample table* (the tolerance is
+  4 standard errors of the per-pixel estimates, measured from the independent pixels);
+* the table's expectation against the analytic value (4 standard errors of an i.i.d.
+  4096-sample estimate; the stratified table is usually much closer).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import FLOOR_Y, camera_point, pitched_pose, table_numpy
+
+from mixray import Renderer
+from mixray.capture import Intrinsics
+from mixray.envmap import constant_environment
+from mixray.scene import Scene
+from mixray.synthetic import plane_capture
+from mixray.tracer import TraceSettings
+from mixray.virtual import Material, VirtualObject
+
+
+def sphere(center, radius, albedo=(0.0, 0.0, 0.0)):
+    return VirtualObject({"type": "sphere", "center": list(map(float, center)), "radius": float(radius)},
+                         Material(albedo=albedo), name="sphere")
+
+
+def rectangle(center, half_size, albedo=(0.8, 0.8, 0.8), rotate=(0, 0, 0)):
+    """Mitsuba rectangle [-1, 1]^2 (normal +z) scaled and placed in the world."""
+    from mixray.virtual import object_transform
+
+    to_world = object_transform(center, rotate, [half_size[0], half_size[1], 1.0])
+    return VirtualObject({"type": "rectangle", "to_world": to_world}, Material(albedo=albedo), name="rectangle")
+
+
+def mean_and_tolerance(values):
+    """Mean of independent per-pixel values and 4 standard errors of it."""
+    v = np.asarray(values, np.float64).ravel()
+    return v.mean(), 4 * v.std(ddof=1) / np.sqrt(v.size)
+
+
+def table_cosine_terms(table, normal):
+    """X_k = L_k max(0, n.d_k) / pdf_k (luminance-free: radiance is grey here)."""
+    dirs, rad, pdf = table_numpy(table)
+    return dirs, rad[:, 0] * np.maximum(dirs @ np.asarray(normal, float), 0) / pdf
+
+
+def test_furnace_unoccluded_plane_gives_pi_L():
+    radiance = 1.7
+    intr = Intrinsics(30.0, 30.0, 16.0, 12.0)
+    capture = plane_capture([0, 0, 2.0], [0, 0, -1], intr, 32, 24)
+    r = Renderer(Scene(capture, constant_environment((radiance,) * 3), [], TraceSettings(aa=4, secondary=16)))
+    b = r.render(seed=3, filtered=False).buffers
+    # No virtual objects and a plane cannot shadow or light itself.
+    assert np.array_equal(b["E_dir_r"], b["E_dir_rv"])
+    assert np.all(b["E_ind_r"] == 0) and np.all(b["E_ind_rv"] == 0)
+    assert np.all(b["M"] == 1)
+    _, x = table_cosine_terms(r.table, [0, 0, -1])
+    expected_given_table = x.mean()
+    mean, tol = mean_and_tolerance(b["E_dir_r"][..., 1])
+    assert abs(mean - expected_given_table) < tol
+    table_tol = 4 * x.std() / np.sqrt(x.size)
+    assert abs(expected_given_table - np.pi * radiance) < table_tol
+    # The stratified table is in fact far closer than its i.i.d. bound.
+    assert abs(expected_given_table / (np.pi * radiance) - 1) < 0.01
+
+
+def _ray_misses_sphere(origins, dirs, center, radius):
+    """origins P x 3, dirs K x 3 -> P x K booleans (ray from origin misses the sphere)."""
+    oc = center[None, :] - origins  # P x 3
+    b = oc @ dirs.T  # P x K, projection of the centre on the ray
+    c2 = np.sum(oc * oc, axis=1)[:, None] - b * b
+    return ~((b > 0) & (c2 < radius * radius))
+
+
+def test_sphere_shadow_on_plane_under_constant_environment():
+    r_sphere, d_centre = 0.1, 0.2  # (r/d)^2 = 0.25
+    intr = Intrinsics(200.0, 200.0, 24.0, 18.0)  # ~7 mm per pixel at the foot
+    capture = plane_capture([0, FLOOR_Y, 0], [0, -1, 0], intr, 48, 36, cam_to_world=pitched_pose(50))
+    foot = camera_point(capture, 24, 18)
+    up = np.array([0.0, -1.0, 0.0])
+    centre = foot + d_centre * up
+    scene = Scene(capture, constant_environment(), [sphere(centre, r_sphere)], TraceSettings(aa=4, secondary=64))
+    r = Renderer(scene)
+    frame = r.render(seed=11, filtered=False)
+    b = frame.buffers
+    patch = (slice(15, 22), slice(21, 28))  # 7 x 7 pixels around the foot, all real
+    assert np.all(b["M"][patch] == 1)
+    assert np.all(b["E_ind_rv"][patch] == 0)  # a black sphere and a plane: no bounce light
+
+    dirs, x = table_cosine_terms(r.table, up)
+    pos = b["position"][patch].reshape(-1, 3)
+    origins = pos + up * (1e-3 + 1e-3 * np.linalg.norm(pos, axis=1))[:, None]
+    unblocked = _ray_misses_sphere(origins, dirs, centre, r_sphere)
+    expected_blocked = 1 - (unblocked * x).mean(axis=1) / x.mean()  # per pixel, given the table
+    measured_blocked = 1 - (b["E_dir_rv"][patch][..., 1] / b["E_dir_r"][patch][..., 1]).ravel()
+    mean_dev, tol = mean_and_tolerance(measured_blocked - expected_blocked)
+    assert abs(mean_dev) < tol
+
+    # The table at the foot point against the analytic (r/d)^2 of a cosine-weighted cone.
+    foot_unblocked = _ray_misses_sphere(foot[None] + up * 1e-3, dirs, centre, r_sphere)[0]
+    table_ratio = (foot_unblocked * x).mean() / x.mean()
+    table_tol = 4 * np.std(x * (foot_unblocked - table_ratio)) / (x.mean() * np.sqrt(x.size))
+    assert abs(table_ratio - (1 - (r_sphere / d_centre) ** 2)) < table_tol
+
+    # Composite: the plate darkened by the same ratio (differential rendering).
+    ratio_img = frame.composite[patch][..., 1] / capture.color[patch][..., 1]
+    mean_dev, tol = mean_and_tolerance(ratio_img.ravel() - (1 - expected_blocked))
+    assert abs(mean_dev) < tol
+
+
+def test_virtual_point_projects_where_intrinsics_say():
+    intr = Intrinsics(50.0, 52.0, 19.3, 14.6)
+    capture = plane_capture([0, 0, 3.0], [0, 0, -1], intr, 40, 30)
+    centre = np.array([0.13, -0.07, 1.5])
+    quad = rectangle(centre, (0.12, 0.1), rotate=(0, 180, 0))  # faces the camera
+    r = Renderer(Scene(capture, constant_environment(), [quad], TraceSettings(aa=16, secondary=1)))
+    coverage = 1 - r.render(seed=0, filtered=False).buffers["M"]
+    v, u = np.mgrid[0:30, 0:40]
+    centroid = np.array([(coverage * u).sum(), (coverage * v).sum()]) / coverage.sum()
+    expected = np.array([intr.fx * centre[0] / centre[2] + intr.cx, intr.fy * centre[1] / centre[2] + intr.cy])
+    # A fronto-parallel square projects to a square: its centroid is the centre's image.
+    assert np.all(np.abs(centroid - expected) < 0.05)
+
+
+def test_silhouette_mask_values():
+    intr = Intrinsics(40.0, 40.0, 20.0, 15.0)
+    capture = plane_capture([0, 0, 3.0], [0, 0, -1], intr, 40, 30)
+    z, edge_col = 1.0, 26
+    x_edge = (edge_col - intr.cx) / intr.fx * z  # left edge through pixel centres of column 26
+    quad = rectangle([x_edge + 1.0, 0, z], (1.0, 1.0), rotate=(0, 180, 0))
+    m = Renderer(Scene(capture, constant_environment(), [quad], TraceSettings(aa=4, secondary=1))).render(filtered=False).buffers["M"]
+    rows = slice(5, 25)  # away from the top/bottom edges (the quad spans +-1 m: beyond the image)
+    assert np.all(m[rows, :edge_col] == 1.0)
+    # 2 x 2 stratified samples: exactly two strata of the edge column lie on either side.
+    assert np.all(m[rows, edge_col] == 0.5)
+    assert np.all(m[rows, edge_col + 1:] == 0.0)
+
+
+def test_virtual_to_real_colour_bleeding(floor_scene_parts):
+    capture, _ = floor_scene_parts
+    foot = camera_point(capture, 24, 18)
+    # A red wall standing on the floor, 0.2 m behind the imaged centre, facing the camera.
+    wall = rectangle(foot + np.array([0, -0.3, 0.2]), (0.6, 0.3), albedo=(0.9, 0.05, 0.05), rotate=(0, 180, 0))
+    r = Renderer(Scene(capture, constant_environment(), [wall], TraceSettings(aa=4, secondary=8)))
+    b = r.render(seed=1, filtered=False).buffers
+    near = (b["M"] == 1) & (np.linalg.norm(b["position"] - foot, axis=-1) < 0.15)
+    assert near.sum() > 20
+    e_rv, e_r = b["E_ind_rv"][near], b["E_ind_r"][near]
+    # The real-only scene has nothing to bounce light from the floor; with the wall it glows red.
+    assert np.all(e_r == 0)
+    assert e_rv[:, 0].mean() > 5 * e_rv[:, 1].mean() > 0
+
+
+def test_real_to_virtual_colour_bleeding():
+    intr = Intrinsics(60.0, 60.0, 20.0, 15.0)
+    capture = plane_capture([0, 0, 1.0], [0, 0, -1], intr, 40, 30, color=(0.6, 0.05, 0.05))
+    ball = sphere([0, 0, 0.8], 0.1, albedo=(0.8, 0.8, 0.8))
+    b = Renderer(Scene(capture, constant_environment(), [ball], TraceSettings(aa=4, secondary=8))).render(seed=2, filtered=False).buffers
+    virt = b["M"] == 0
+    assert virt.sum() > 50
+    e = b["E_ind_v"][virt]
+    # The only bounce light a white ball in front of a red real wall can get is red.
+    assert e[:, 0].mean() > 5 * e[:, 1].mean()
+    assert e[:, 0].mean() > 0
+
+
+def test_same_seed_same_buffers(floor_scene_parts):
+    capture, _ = floor_scene_parts
+    foot = camera_point(capture, 24, 18)
+    scene = Scene(capture, constant_environment(), [sphere(foot + [0, -0.2, 0], 0.1, (0.5, 0.5, 0.5))], TraceSettings(aa=4, secondary=4))
+    a = Renderer(scene).render(seed=5, filtered=False).buffers
+    b = Renderer(scene).render(seed=5, filtered=False).buffers
+    c = Renderer(scene).render(seed=6, filtered=False).buffers
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k
+    assert not np.array_equal(a["E_dir_rv"], c["E_dir_rv"])
+
+
+@pytest.mark.parametrize("aa", [1, 3, 4])
+def test_mask_is_fraction_of_primary_samples(aa, floor_scene_parts):
+    capture, _ = floor_scene_parts
+    foot = camera_point(capture, 24, 18)
+    scene = Scene(capture, constant_environment(), [sphere(foot + [0, -0.2, 0], 0.15, (0.5, 0.5, 0.5))], TraceSettings(aa=aa, secondary=2))
+    m = Renderer(scene).render(filtered=False).buffers["M"]
+    assert set(np.unique(np.round(m * aa, 5))) <= set(range(aa + 1))
+    assert (m == 0).any() and (m == 1).any()
