@@ -182,6 +182,29 @@ class RealWorldMap:
         t = dr.clip(t_plane, 0.8 * t_centre, 1.25 * t_centre)
         return t, origin + t * direction, n
 
+    def _march_steps(self, o, d, state, max_steps: int):
+        """Advance the march state (i, t, dz_prev, dz, hit, going) until step ``max_steps``."""
+        import drjit as dr
+        import mitsuba as mi
+
+        s, intr = self.settings, self.intr
+        step_fraction = 1.0 - 1.0 / s.growth  # step length / distance, geometric schedule
+
+        def cond(i, t, dz_prev, dz, hit, going):
+            return going & (i < max_steps)
+
+        def body(i, t, dz_prev, dz, hit, going):
+            p = o + t * d
+            inv_z = dr.rcp(p.z)
+            u, v = intr.fx * p.x * inv_z + intr.cx, intr.fy * p.y * inv_z + intr.cy
+            pixel, inside = self.pixel_index(u, v, p.z > s.near_m)
+            dz_prev, dz = dz, p.z - dr.gather(mi.Float, self.z_far, pixel, inside)
+            hit = inside & (dz > 0) & (dz < s.thickness_m + dr.abs(d.z) * t * step_fraction)
+            going = inside & ~hit
+            return i + 1, dr.select(hit, t, t * s.growth), dz_prev, dz, hit, going
+
+        return dr.while_loop(state, cond, body, labels=("i", "t", "dz_prev", "dz", "hit", "going"))
+
     def march(self, origin_world, dir_world, active):
         """trace_ss_ray: (hit, distance t in metres or +inf, hit pixel index)."""
         import drjit as dr
@@ -190,28 +213,17 @@ class RealWorldMap:
         s = self.settings
         o = transform_point(self.world_to_cam, origin_world)
         d = rotate(self.world_to_cam, dir_world)
-
-        def cond(i, t, t_prev, dz_prev, t_hit, live):
-            return live
-
-        def body(i, t, t_prev, dz_prev, t_hit, live):
-            p = o + t * d
-            in_front = p.z > s.near_m
-            u, v = project(self.intr, p)
-            pixel, inside = self.pixel_index(u, v, live & in_front)
-            dz = p.z - dr.gather(mi.Float, self.z_far, pixel, inside)
-            step_dz = dr.abs(d.z) * (t - t_prev)
-            hit = inside & (dz > 0) & (dz < s.thickness_m + step_dz)
-            crossed = hit & (dz_prev < 0)
-            refined = t_prev + (t - t_prev) * (-dz_prev) / dr.maximum(dz - dz_prev, 1e-9)
-            t_hit = dr.select(hit, dr.select(crossed, refined, t), t_hit)
-            i += 1
-            live = inside & ~hit & (i < s.steps)
-            return i, t * s.growth, t, dz, t_hit, live
-
-        init = (mi.UInt32(0), mi.Float(s.t_start_m), mi.Float(0.0), mi.Float(0.0), mi.Float(dr.inf), mi.Bool(active))
-        _, _, _, _, t_hit, _ = dr.while_loop(init, cond, body, labels=("i", "t", "t_prev", "dz_prev", "t_hit", "live"))
-        hit = active & dr.isfinite(t_hit)
+        # (Compacting the rays still marching after ~10 steps into a dense wavefront was
+        # measured 1.5x slower on 2 CPU cores: the extra evaluation costs more than the
+        # partly idle SIMD lanes.)
+        state = (mi.UInt32(0), mi.Float(s.t_start_m), mi.Float(0.0), mi.Float(0.0), mi.Bool(False), mi.Bool(active))
+        state = self._march_steps(o, d, state, s.steps)
+        i, t, dz_prev, dz, hit, _ = state
+        # Refine linearly between the last point in front (dz_prev < 0) and the first behind.
+        t_prev = t / s.growth
+        crossed = hit & (dz_prev < 0) & (i > 1)
+        refined = t_prev + (t - t_prev) * (-dz_prev) / dr.maximum(dz - dz_prev, 1e-9)
+        t_hit = dr.select(hit, dr.select(crossed, refined, t), dr.inf)
         u, v = project(self.intr, o + t_hit * d)
         pixel, _ = self.pixel_index(u, v, hit)
         return hit, t_hit, pixel

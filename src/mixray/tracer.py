@@ -197,14 +197,33 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
 
 
 def trace_optix_iray(ray, active, realmap, virtual, env_sample):
-    """Virtual indirect hit: distance and outgoing radiance (env units), shaded diffusely
-    by a secondary shadow ray towards ``env_sample`` = (direction, L_env, pdf), a table
-    sample, tested against virtual and real occluders."""
+    """Virtual indirect hit: distance (+inf if none) and outgoing radiance (env units).
+
+    Only a few per cent of indirect rays hit a virtual object, so their shading runs as a
+    compacted wavefront over the hit lanes alone, then is scattered back.
+    """
     import drjit as dr
     import mitsuba as mi
 
-    si = virtual.intersect(ray, active)
-    hit = active & si.is_valid()
+    hit_dist = virtual.hit_distance(ray, active)
+    lanes = dr.compress(dr.isfinite(hit_dist))
+    radiance = dr.zeros(mi.Color3f, dr.width(hit_dist))
+    if dr.width(lanes) > 0:
+        sub_ray = dr.gather(mi.Ray3f, ray, lanes)
+        sub_env = tuple(dr.gather(type(x), x, lanes) for x in env_sample)
+        dr.scatter(radiance, shade_virtual_hit(sub_ray, realmap, virtual, sub_env), lanes)
+    return hit_dist, radiance
+
+
+def shade_virtual_hit(ray, realmap, virtual, env_sample):
+    """Radiance leaving the virtual hit of ``ray`` towards its origin: diffuse k_d / pi times
+    one secondary shadow ray to ``env_sample`` = (direction, L_env, pdf), a table sample,
+    tested against virtual and real occluders."""
+    import drjit as dr
+    import mitsuba as mi
+
+    si = virtual.intersect(ray, mi.Bool(True))
+    hit = si.is_valid()
     n = si.sh_frame.n
     n = dr.select(dr.dot(n, ray.d) > 0, -n, n)
     k_d, _, _, _ = virtual.material(si, hit)
@@ -215,8 +234,7 @@ def trace_optix_iray(ray, active, realmap, virtual, env_sample):
     blocked_v = dr.isfinite(virtual.hit_distance(mi.Ray3f(origin, d_env), lit))
     blocked_r, _, _ = realmap.march(origin, d_env, lit & ~blocked_v)
     visible = lit & ~blocked_v & ~blocked_r
-    radiance = dr.select(visible, k_d * l_env * (cos_env / (np.pi * pdf_env)), mi.Color3f(0.0))
-    return dr.select(hit, si.t, dr.inf), radiance
+    return dr.select(visible, k_d * l_env * (cos_env / (np.pi * pdf_env)), mi.Color3f(0.0))
 
 
 def trace(realmap, virtual, env, cam_radiance, settings: TraceSettings):
