@@ -63,6 +63,8 @@ def count_virtual_rays(renderer: Renderer, seed: int = 0) -> tuple[int, float]:
     for name in ("intersect", "hit_distance"):
         instrument(name)
     try:
+        renderer.render(seed=seed, filtered=True)  # warm-up: the split kernels compile
+        stats.update(rays=0, seconds=0.0)
         renderer.render(seed=seed, filtered=True)
     finally:
         for name, fn in originals.items():

@@ -63,7 +63,7 @@ def accumulate(prim, lanes, aa: int, secondary: int, shape_hw) -> dict[str, np.n
     def mean(x, weight, count):
         return dr.block_sum(x * weight, per_pixel) / dr.maximum(count, 1.0)
 
-    glossy = lanes["glossy_dir"] + lanes["glossy_ind"]
+    glossy = lanes.get("glossy", dr.zeros(mi.Color3f, dr.width(w_real)))
     out = {
         "E_dir_r": mean(lanes["e_dir_r"], w_real, n_real),
         "E_dir_rv": mean(lanes["e_dir_rv"], w_real, n_real),

@@ -156,11 +156,12 @@ def rotate(mat: np.ndarray, v):
     """Apply the 3x3 part of ``mat`` to Dr.Jit vectors ``v``."""
     import mitsuba as mi
 
-    r = mat[:3, :3]
+    # Python floats: a NumPy scalar times a Dr.Jit array would convert the array to NumPy.
+    r = np.asarray(mat, dtype=np.float64)[:3, :3].tolist()
     return mi.Vector3f(
-        r[0, 0] * v.x + r[0, 1] * v.y + r[0, 2] * v.z,
-        r[1, 0] * v.x + r[1, 1] * v.y + r[1, 2] * v.z,
-        r[2, 0] * v.x + r[2, 1] * v.y + r[2, 2] * v.z,
+        r[0][0] * v.x + r[0][1] * v.y + r[0][2] * v.z,
+        r[1][0] * v.x + r[1][1] * v.y + r[1][2] * v.z,
+        r[2][0] * v.x + r[2][1] * v.y + r[2][2] * v.z,
     )
 
 

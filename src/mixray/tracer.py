@@ -113,15 +113,20 @@ def phong_lobe(wo, n, wi, exponent):
 
 
 def sample_brdf(wo, n, exponent, lobe_prob, rng):
-    """sample_BRDF: cosine hemisphere, or with probability ``lobe_prob`` the Phong lobe.
+    """sample_BRDF: cosine hemisphere, or with probability ``lobe_prob`` the Phong lobe
+    (``lobe_prob=None``: a scene without glossy surfaces, cosine only).
 
     Returns (direction, mixture pdf per steradian, cos(theta) with the normal).
     """
     import drjit as dr
     import mitsuba as mi
 
-    u_choice, u1, u2 = rng.next_float32(), rng.next_float32(), rng.next_float32()
+    u_choice = rng.next_float32() if lobe_prob is not None else None
+    u1, u2 = rng.next_float32(), rng.next_float32()
     d_cos = mi.Frame3f(n).to_world(mi.warp.square_to_cosine_hemisphere(mi.Point2f(u1, u2)))
+    if lobe_prob is None:
+        cos_theta = dr.dot(n, d_cos)
+        return d_cos, dr.maximum(cos_theta, 0.0) / np.pi, cos_theta
     _, r = phong_lobe(wo, n, n, exponent)
     cos_alpha = dr.power(u1, 1.0 / (exponent + 1.0))
     sin_alpha = dr.sqrt(dr.maximum(1.0 - cos_alpha * cos_alpha, 0.0))
@@ -148,14 +153,16 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
     n_lanes = n_primary * settings.secondary
     lane = dr.arange(mi.UInt32, n_lanes)
     parent = lane // settings.secondary
-    p = {k: dr.gather(type(v), v, parent) for k, v in prim.items()}
+    glossy_scene = virtual.any_glossy
+    keys = ("is_real", "pos", "n", "wo", "dist") + (("glossy", "k_s", "exponent") if glossy_scene else ())
+    p = {k: dr.gather(type(prim[k]), prim[k], parent) for k in keys}
     rng = _rng(n_lanes, settings.seed, SEED_SECONDARY)
     is_real, pos, n, wo = p["is_real"], p["pos"], p["n"], p["wo"]
     origin = _offset(pos, n, p["dist"])
     zero = mi.Color3f(0.0)
     d_env, l_env, pdf_env = env.draw(rng)  # line 15-16: get_importance_sample, L_env
-    lobe_prob = dr.select(p["glossy"], settings.lobe_probability, 0.0)
-    wi, pdf_i, cos_i = sample_brdf(wo, n, p["exponent"], lobe_prob, rng)  # line 27
+    lobe_prob = dr.select(p["glossy"], settings.lobe_probability, 0.0) if glossy_scene else None
+    wi, pdf_i, cos_i = sample_brdf(wo, n, p.get("exponent"), lobe_prob, rng)  # line 27
     env_secondary = env.draw(rng)  # shades a virtual indirect hit (line 28)
     # Materialise what every ray cast below reads, so that no cast recomputes it.
     dr.eval(p, origin, d_env, l_env, pdf_env, wi, pdf_i, cos_i, env_secondary)
@@ -175,8 +182,6 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
         e_dir_rv=dr.select(unoccluded_rv, e_sample, zero),
         dist_dir=dr.select(lit, dr.minimum(hit_dist_v, hit_dist_r), dr.inf),
     )
-    lobe_env, _ = phong_lobe(wo, n, d_env, p["exponent"])
-    out["glossy_dir"] = dr.select(p["glossy"] & unoccluded_rv, phong_specular(p["k_s"], p["exponent"], lobe_env) * e_sample, zero)
 
     # --- Indirect illumination (lines 26-40)
     valid = (cos_i > 0) & (pdf_i > 0)
@@ -191,8 +196,11 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
     out["e_ind_rv"] = l_ind_rv * weight
     out["e_ind_r"] = dr.select(is_real & hit_r, l_ind_r * weight, zero)
     out["dist_ind"] = dr.select(valid, dr.minimum(hit_dist_v, hit_dist_r), dr.inf)
-    lobe_i, _ = phong_lobe(wo, n, wi, p["exponent"])
-    out["glossy_ind"] = dr.select(p["glossy"], phong_specular(p["k_s"], p["exponent"], lobe_i) * l_ind_rv * weight, zero)
+    if glossy_scene:  # Phong-lobe radiance, direct + indirect
+        lobe_env, _ = phong_lobe(wo, n, d_env, p["exponent"])
+        lobe_i, _ = phong_lobe(wo, n, wi, p["exponent"])
+        out["glossy"] = dr.select(p["glossy"], phong_specular(p["k_s"], p["exponent"], 1.0) * (
+            dr.select(unoccluded_rv, lobe_env, 0.0) * e_sample + lobe_i * l_ind_rv * weight), zero)
     return out
 
 
