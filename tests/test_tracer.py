@@ -187,3 +187,42 @@ def test_mask_is_fraction_of_primary_samples(aa, floor_scene_parts):
     m = Renderer(scene).render(filtered=False).buffers["M"]
     assert set(np.unique(np.round(m * aa, 5))) <= set(range(aa + 1))
     assert (m == 0).any() and (m == 1).any()
+
+
+def _phong_lobe_albedo(normal, wo, exponent, n_theta=600, n_phi=1200):
+    """Integral over the hemisphere of (n+2)/(2 pi) cos^n(alpha) cos(theta): midpoint rule
+    in (theta, phi) about the normal (relative error ~1e-5 for these lobes)."""
+    t = (np.arange(n_theta) + 0.5) * (np.pi / 2) / n_theta
+    p = (np.arange(n_phi) + 0.5) * 2 * np.pi / n_phi
+    tt, pp = np.meshgrid(t, p, indexing="ij")
+    a = np.array([1.0, 0, 0]) if abs(normal[0]) < 0.9 else np.array([0, 1.0, 0])
+    x = np.cross(normal, a)
+    x /= np.linalg.norm(x)
+    y = np.cross(normal, x)
+    w = (np.sin(tt) * np.cos(pp))[..., None] * x + (np.sin(tt) * np.sin(pp))[..., None] * y + np.cos(tt)[..., None] * normal
+    r = 2 * (normal @ wo) * normal - wo
+    f = (exponent + 2) / (2 * np.pi) * np.maximum(w @ r, 0) ** exponent * np.cos(tt) * np.sin(tt)
+    return f.sum() * (np.pi / 2 / n_theta) * (2 * np.pi / n_phi)
+
+
+def test_glossy_furnace_phong_sphere():
+    """A k_d = 0, k_s = 0.5 Phong sphere under a white environment reflects k_s L times the
+    lobe's directional albedo (1 at normal incidence: the lobe is energy-normalised)."""
+    k_s, exponent = 0.5, 4.0
+    intr = Intrinsics(40.0, 40.0, 16.0, 16.0)
+    capture = plane_capture([0, 0, 50.0], [0, 0, -1], intr, 32, 32)  # beyond the march's reach
+    ball = VirtualObject({"type": "sphere", "center": [0, 0, 3.0], "radius": 1.0},
+                         Material(type="phong", albedo=(0.0, 0.0, 0.0), exponent=exponent, specular=(k_s,) * 3))
+    r = Renderer(Scene(capture, constant_environment(), [ball], TraceSettings(aa=4, secondary=128)))
+    b = r.render(seed=4, filtered=False).buffers
+    patch = (slice(11, 22), slice(11, 22))  # normals within ~20 degrees of the view
+    assert np.all(b["M"][patch] == 0)
+    assert np.all(b["E_dir_v"][patch] == 0) or np.allclose(b["k_V"][patch], 0)
+    ratios = []
+    for n_, p_ in zip(b["normal"][patch].reshape(-1, 3), b["position"][patch].reshape(-1, 3)):
+        wo = -p_ / np.linalg.norm(p_)
+        ratios.append(b["L_glossy"][patch].reshape(-1, 3)[len(ratios), 1] / (k_s * _phong_lobe_albedo(n_, wo, exponent)))
+    mean, tol = mean_and_tolerance(np.array(ratios) - 1)
+    assert tol < 0.05  # the check has the power to see a 5 % error
+    assert abs(mean) < tol + 0.003  # + 0.3 %: the pixel-mean normal stands for 4 jittered ones
+    assert _phong_lobe_albedo(np.array([0, 0, -1.0]), np.array([0, 0, -1.0]), exponent) == pytest.approx(1, abs=1e-4)
