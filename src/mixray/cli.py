@@ -128,12 +128,48 @@ def bench(
     except (backend.BackendError, FileNotFoundError) as exc:
         _fail(str(exc))
     result["device"] = device
-    os.makedirs(json_path.parent or ".", exist_ok=True)
-    tmp = f"{json_path}.tmp"
-    with open(tmp, "w") as fh:
-        json.dump(result, fh, indent=2)
-    os.replace(tmp, json_path)
+    _write_json(json_path, result)
     typer.echo(json.dumps(result, indent=2))
+
+
+def _write_json(path: Path, data: dict) -> None:
+    os.makedirs(path.parent if str(path.parent) else ".", exist_ok=True)
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as fh:
+        json.dump(data, fh, indent=2, default=float)
+    os.replace(tmp, path)
+
+
+@app.command()
+def flatland(
+    json_path: Path = typer.Option(Path("out/flatland.json"), "--json", help="Where to write the JSON results."),
+    plots: Path = typer.Option(Path("out/flatland"), "--plots", help="Folder for the PNG figures."),
+    n: int = typer.Option(500, "--n", help="Random configurations in the sweep."),
+    seed: int = typer.Option(0, help="Seed of the random configurations."),
+):
+    """Flatland Fourier analysis: the supplementary's Fig. 2 and a sweep of random set-ups.
+
+    Example: mixray flatland --json out/flatland.json --plots out/flatland --n 500
+    """
+    from tqdm import tqdm
+
+    from . import flatland as fl
+
+    os.makedirs(plots, exist_ok=True)
+    fig2 = fl.analyse(fl.FIG2)
+    fl.plot_fig2(fl.FIG2, str(plots / "fig2.png"))
+    summary = fl.sweep(n, seed, progress=lambda it: tqdm(it, total=n, desc="flatland sweep", file=sys.stderr))
+    fl.plot_sweep(summary, str(plots / "sweep.png"))
+    result = {
+        "fig2": {**{k: fig2[k] for k in ("measured_b95", "measured_b99", "estimate", "input_bands", "config")},
+                 "paper_true_band": fl.PAPER_FIG2["true_band"], "paper_estimate": fl.PAPER_FIG2["estimate"]},
+        "random": {k: v for k, v in summary.items() if k != "results"},
+        "random_configs": [{"config": r["config"], "measured_b95": r["measured_b95"], "measured_b99": r["measured_b99"],
+                            "estimate": r["estimate"]} for r in summary["results"]],
+        "rule": "band = smallest B holding 99 % (b95: 95 %) of the non-DC power; the same rule for Be, Bf, Brho",
+    }
+    _write_json(json_path, result)
+    typer.echo(json.dumps({"fig2": result["fig2"], "random": result["random"]}, indent=2, default=float))
 
 
 if __name__ == "__main__":
