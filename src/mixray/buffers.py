@@ -29,8 +29,11 @@ BUFFER_DOCS = {
     "k_V": "diffuse albedo of the virtual surface (texture), mean over virtual samples",
     "position": "mean world-space position of the visible surface (metres)",
     "normal": "mean world-space unit normal of the visible surface",
-    "dist_dir_min": "minimum hit distance of direct (shadow) rays, metres; inf = none hit",
-    "dist_ind_min": "minimum hit distance of indirect rays, metres; inf = none hit",
+    "phong_exponent": "Phong exponent of glossy virtual surfaces (0 elsewhere), mean over virtual samples",
+    "dist_dir_min": "minimum hit distance of direct (shadow) rays, real + virtual occluders, metres; inf = none",
+    "dist_ind_min": "minimum hit distance of indirect rays, real + virtual surfaces, metres; inf = none",
+    "dist_dir_r_min": "minimum hit distance of direct rays, real occluders only, metres; inf = none",
+    "dist_ind_r_min": "minimum hit distance of indirect rays, real surfaces only, metres; inf = none",
 }
 
 IRRADIANCE_BUFFERS = ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv", "E_dir_v", "E_ind_v", "L_glossy")
@@ -73,14 +76,16 @@ def accumulate(prim, lanes, aa: int, secondary: int, shape_hw) -> dict[str, np.n
         "E_ind_v": mean(lanes["e_ind_rv"], w_virt, n_virt),
         "L_glossy": mean(glossy, w_virt, n_virt),
         "M": n_real / per_pixel,
-        "dist_dir_min": dr.block_reduce(dr.ReduceOp.Min, lanes["dist_dir"], per_pixel),
-        "dist_ind_min": dr.block_reduce(dr.ReduceOp.Min, lanes["dist_ind"], per_pixel),
+        **{f"{k}_min": dr.block_reduce(dr.ReduceOp.Min, lanes[k], per_pixel)
+           for k in ("dist_dir", "dist_ind", "dist_dir_r", "dist_ind_r")},
     }
     # Per primary sample quantities.
     pw_real = mi.Float(prim["is_real"])
     pw_virt = 1.0 - pw_real
     ones = pw_real + pw_virt
-    out["k_V"] = dr.block_sum(prim["k_d"] * pw_virt, aa) / dr.maximum(dr.block_sum(pw_virt, aa), 1.0)
+    n_virt_primary = dr.maximum(dr.block_sum(pw_virt, aa), 1.0)
+    out["phong_exponent"] = dr.block_sum(dr.select(prim["glossy"], prim["exponent"], 0.0) * pw_virt, aa) / n_virt_primary
+    out["k_V"] = dr.block_sum(prim["k_d"] * pw_virt, aa) / n_virt_primary
     out["position"] = dr.block_sum(prim["pos"] * ones, aa) / aa
     normal_sum = dr.block_sum(prim["n"] * ones, aa)
     out["normal"] = normal_sum / dr.maximum(dr.norm(normal_sum), 1e-12)

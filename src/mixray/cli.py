@@ -132,6 +132,44 @@ def bench(
     typer.echo(json.dumps(result, indent=2))
 
 
+EVAL_SCENES = {"desk": "scene.toml", "sun": "scene_sun.toml", "glossy": "scene_glossy.toml"}
+
+
+@app.command("eval-filter")
+def eval_filter(
+    json_path: Path = typer.Option(Path("out/eval_filter.json"), "--json", help="Where to write the JSON results."),
+    plots: Path = typer.Option(Path("out/eval_filter"), "--plots", help="Folder for the side-by-side PNGs."),
+    scenes: str = typer.Option(",".join(EVAL_SCENES), help="Comma-separated: desk, sun, glossy (variants of the demo)."),
+    reference_spp: int = typer.Option(4096, help="Samples per pixel of the converged reference."),
+    repeats: int = typer.Option(5, help="Timed runs of the filter and of OIDN (medians)."),
+):
+    """Filtered 16 spp against unfiltered 16 / 1024 spp and OIDN, vs a converged reference.
+
+    Example: mixray eval-filter --json out/eval_filter.json --scenes desk,sun,glossy
+    """
+    from tqdm import tqdm
+
+    import mixray
+
+    from .evaluation import evaluate_scene, save_panels
+
+    os.makedirs(plots, exist_ok=True)
+    folder = demo_scene_path().parent
+    result = {"scenes": {}}
+    for name in [s.strip() for s in scenes.split(",") if s.strip()]:
+        if name not in EVAL_SCENES:
+            _fail(f"--scenes: unknown scene {name!r}; choose from {sorted(EVAL_SCENES)}")
+        scene = mixray.load_scene(folder / EVAL_SCENES[name])
+        res = evaluate_scene(scene, reference_spp, repeats,
+                             progress=lambda it, n=name: tqdm(it, desc=f"{n} frames", file=sys.stderr))
+        res["panels"] = save_panels(name, res.pop("images"), str(plots))
+        result["scenes"][name] = res
+        typer.echo(f"{name}: rmse unfiltered16 {res['rmse_unfiltered16']:.4g}, filtered16 {res['rmse_filtered16']:.4g}, "
+                   f"oidn16 {res['rmse_oidn16']:.4g}, unfiltered1024 {res['rmse_unfiltered1024']:.4g}, "
+                   f"equal-quality {res['equal_quality_spp']:.0f} spp, filter {res['filter_s_median'] * 1e3:.0f} ms")
+    _write_json(json_path, result)
+
+
 def _write_json(path: Path, data: dict) -> None:
     os.makedirs(path.parent if str(path.parent) else ".", exist_ok=True)
     tmp = f"{path}.tmp"

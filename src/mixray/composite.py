@@ -4,10 +4,11 @@ Units: ``L_cam`` and all outputs are camera units (linear pixel values); irradia
 are environment units; ``exposure`` converts environment radiance to camera units.
 
 * Real surfaces: L_cam + (k_R / pi)(E_rv - E_r) with the real albedo k_R = pi L_cam / E_r
-  estimated from the image, i.e. L_cam * E_rv / E_r. The ratio is guarded as
-  (E_rv + eps) / (E_r + eps), eps = 1e-3 x the mean real irradiance: where E_r is well
-  above eps this is the ratio; where the real-only irradiance is ~0 (k_R unknowable) it
-  tends to 1 and leaves the plate untouched instead of amplifying noise.
+  estimated from the image, i.e. L_cam * E_rv / E_r. The albedo estimate is guarded:
+  k_R = pi L_cam / max(E_r, E_floor), E_floor = 5 % of the mean real irradiance, so the
+  matte is 1 + (E_rv - E_r) / max(E_r, E_floor): the ratio wherever the real-only
+  irradiance is above the floor, and bounded where it is not (a silhouette pixel's one or
+  two real samples, all shadowed, would otherwise divide by ~0).
 * Virtual surfaces: exposure * (k_V / pi * E_v + L_glossy).
 * Mixed pixels: M * real + (1 - M) * virtual.
 
@@ -20,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-GUARD_FRACTION = 1e-3
+GUARD_FRACTION = 0.05
 ASSUMED_REAL_ALBEDO = 0.5
 
 
@@ -29,8 +30,8 @@ def irradiance_ratio(buffers: dict[str, np.ndarray]) -> np.ndarray:
     e_r = buffers["E_dir_r"] + buffers["E_ind_r"]
     e_rv = buffers["E_dir_rv"] + buffers["E_ind_rv"]
     real = buffers["M"] > 0
-    eps = GUARD_FRACTION * (float(e_r[real].mean()) if real.any() else 1.0) + 1e-12
-    ratio = (e_rv + eps) / (e_r + eps)
+    floor = GUARD_FRACTION * (float(e_r[real].mean()) if real.any() else 1.0) + 1e-12
+    ratio = 1.0 + (e_rv - e_r) / np.maximum(e_r, floor)
     return np.where(real[..., None], ratio, 1.0).astype(np.float32)
 
 

@@ -1,14 +1,291 @@
-"""Bandwidth + filter stage (the Fourier-derived axis-aligned filter).
+"""Bandwidth + filter stage: the Fourier-derived axis-aligned filter.
 
-This is the filter slot of the pipeline. Until the axis-aligned filter lands it is the
-identity: buffers pass through unchanged, so the composite is plain Monte Carlo.
+Per pixel and per irradiance buffer, the band of the irradiance along the surface
+(radians per metre) follows from the flatland bound (docs/fourier.md), with
+* Be: the environment's band, the 99 % band of its spherical-harmonic power per degree l
+  weighted by 1 / l^2 (``environment_band``, the flatland rule), once per map: 7 for the
+  demo's brown_photostudio_06, 3 for kloofendal_overcast, 17 for studio_small_08, 59 for
+  quarry_01's sun (unweighted: 60, 21, 56, 64);
+* kappa: the curvature of the visible surface from the normal buffer (rad / m);
+* lambda = 1 / z, z the buffer's minimum ray hit distance (cos^2 theta_occ <= 1 taken as
+  1, the conservative side); unoccluded pixels have lambda = 0;
+* Bf = 2 (clamped cosine), Brho(n) for glossy virtual pixels (flatland.brho_phong).
+The sign of kappa relative to the occluder is unknown per pixel, so |kappa - lambda| is
+bounded by |kappa| + lambda:
+
+    direct   Omega = (|kappa| + lambda) Be + lambda Bf      (unoccluded: |kappa| min(Be, Bf))
+    indirect Omega = (|kappa| + lambda) Bf + lambda Bf        (the bounce surfaces' radiance,
+             seen through the cosine, is bounded by the cosine's band; lambda = 1 / z_ind)
+    glossy   Omega = (|kappa| + lambda) Be + (|kappa| + lambda + 1 / d_cam) Brho + lambda Bf
+
+Filter: a world-space Gaussian of standard deviation sigma = c / Omega, applied as two
+separable screen-space passes (rows, then columns). c = 3: the response
+exp(-(sigma omega)^2 / 2) is 0.72 at omega = Omega / 3.7, the typical measured 99 % band
+in flatland (the bound is conservative by that median factor), and 0.01 at the bound
+itself. Measured on the demo against a converged reference, composite RMSE falls from
+0.019 (c = 1) to 0.0072 (c = 2), 0.0066 (c = 3), 0.0065 (c = 4): beyond c = 3 most pixels
+sit at the radius clamp. A neighbour counts only if it is of the same
+kind (real / virtual, M >= 0.5), its normal is within 20 degrees, its depth within 5 %, and
+the buffer is defined there (real buffers where M > 0, virtual ones where M < 1). The
+taps reach 2.5 sigma, clamped to ``max_radius_px`` = 12 pixels, one tap per pixel (a
+sparser layout, every second pixel for the widest filters, measured 1.4x worse RMSE: half
+the samples averaged). Textures multiply after filtering (composite stage).
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 
+# buffer -> (band model, distance buffer, surface kind)
+BUFFER_BANDS = {
+    "E_dir_r": ("direct", "dist_dir_r_min", "real"),
+    "E_dir_rv": ("direct", "dist_dir_min", "real"),
+    "E_ind_r": ("indirect", "dist_ind_r_min", "real"),
+    "E_ind_rv": ("indirect", "dist_ind_min", "real"),
+    "E_dir_v": ("direct", "dist_dir_min", "virtual"),
+    "E_ind_v": ("indirect", "dist_ind_min", "virtual"),
+    "L_glossy": ("glossy", "dist_dir_min", "virtual"),
+}
 
-def filter_buffers(buffers: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Return the filtered irradiance buffers (identity stage)."""
-    return dict(buffers)
+
+@dataclass
+class FilterSettings:
+    width_factor: float = 3.0  # c in sigma = c / Omega
+    max_radius_px: int = 12
+    max_taps_per_side: int = 12
+    radius_in_sigmas: float = 2.5
+    normal_cos: float = math.cos(math.radians(20.0))
+    depth_tolerance: float = 0.05  # relative
+    bf: float = 2.0  # clamped cosine, flatland.bf_cosine()
+
+
+def environment_band(radiance: np.ndarray, l_max: int = 64, fraction: float = 0.99) -> float:
+    """Be: the 99 % band (SH degree l, radians^-1) of the luminance's non-DC power per degree,
+    weighted by 1 / l^2 as a shadow edge passes it into irradiance (flatland.edge_weighted_band).
+
+    Spherical-harmonic power per degree C_l = sum_m |a_lm|^2, computed by an FFT over each
+    row (the m's) and a quadrature over rows with the normalised associated Legendre
+    functions, on a map box-filtered to 2 (l_max + 1) rows.
+    """
+    from scipy.special import sph_harm_y
+
+    from .envmap import LUMINANCE
+    from .flatland import edge_weighted_band
+
+    lum = radiance @ LUMINANCE
+    rows = 2 * (l_max + 1)
+    h, w = lum.shape
+    fy, fx = max(1, h // rows), max(1, w // (2 * rows))
+    lum = lum[: h // fy * fy, : w // fx * fx].reshape(h // fy, fy, w // fx, fx).mean(axis=(1, 3))
+    h, w = lum.shape
+    theta = (np.arange(h) + 0.5) * np.pi / h
+    f_m = np.fft.rfft(lum, axis=1) * (2 * np.pi / w)  # integral over phi of L e^{-i m phi}
+    power = np.zeros(l_max + 1)
+    weight = np.sin(theta) * (np.pi / h)
+    for m in range(min(l_max, f_m.shape[1] - 1) + 1):
+        ls = np.arange(m, l_max + 1)
+        y = sph_harm_y(ls[:, None], m, theta[None, :], 0.0).real  # N_lm P_l^m(cos theta)
+        a_lm = y @ (f_m[:, m] * weight)
+        power[m:] += (1 if m == 0 else 2) * np.abs(a_lm) ** 2
+    return edge_weighted_band(np.arange(l_max + 1), power, fraction)
+
+
+def _one_sided_rate(a: np.ndarray, p: np.ndarray, ok: np.ndarray, axis: int, step: int = 2) -> np.ndarray:
+    """|a(i + s) - a(i)| / |p(i + s) - p(i)| per pixel, the smaller of the two sides, over
+    neighbours flagged ``ok``; +inf where neither side is usable."""
+    def shifted(x, k):
+        out = np.roll(x, -k, axis=axis)
+        edge = [slice(None)] * out.ndim
+        edge[axis] = slice(-k, None) if k > 0 else slice(None, -k)
+        out[tuple(edge)] = np.inf if out.dtype.kind == "f" else False
+        return out
+
+    rates = []
+    for k in (step, -step):
+        da = np.linalg.norm(shifted(a, k) - a, axis=-1)
+        dp = np.linalg.norm(shifted(p, k) - p, axis=-1)
+        good = shifted(ok, k) & ok & np.isfinite(da) & (dp > 1e-6)
+        rates.append(np.where(good, da / np.where(good, dp, 1.0), np.inf))
+    return np.minimum(*rates)
+
+
+CURVATURE_BASELINE_PX = 8
+NORMAL_SMOOTHING_PX = 9
+
+
+def curvature(position: np.ndarray, normal: np.ndarray, kind_real: np.ndarray) -> np.ndarray:
+    """|kappa| (rad / m): normal change per metre, the larger over the two image axes, taken
+    between neighbours of the same kind; 0 where no neighbour qualifies.
+
+    Single-frame depth-sensor normals are noisy (a few degrees per pixel, which would read as
+    curvatures of tens of rad / m), so the normals are first box-averaged over 9 x 9 pixels
+    and differenced over an 8-pixel baseline: noise falls as 1 / baseline, true curvature
+    does not depend on it.
+    """
+    from scipy.ndimage import uniform_filter
+
+    smooth = np.stack([uniform_filter(normal[..., i], NORMAL_SMOOTHING_PX, mode="nearest") for i in range(3)], -1)
+    smooth /= np.maximum(np.linalg.norm(smooth, axis=-1, keepdims=True), 1e-12)
+    kappas = []
+    for axis in (0, 1):
+        same = kind_real == np.roll(kind_real, -CURVATURE_BASELINE_PX, axis=axis)
+        rate = _one_sided_rate(smooth, position, same, axis, CURVATURE_BASELINE_PX)
+        kappas.append(np.where(np.isfinite(rate), rate, 0.0))
+    return np.maximum(*kappas).astype(np.float32)
+
+
+LAMBDA_SMOOTHING_PX = 5
+
+
+def occluder_slope(min_dist_m: np.ndarray) -> np.ndarray:
+    """lambda = 1 / z (1 / m) from a minimum hit distance buffer (+inf: no hit, lambda = 0).
+
+    A pixel's minimum over 16 rays is a noisy statistic (one grazing ray that meets a bump
+    of the depth map sets it), so lambda is averaged over 5 x 5 pixels (a median would be
+    more robust but costs ~0.1 s per buffer at 640 x 480 on 2 cores).
+    """
+    from scipy.ndimage import uniform_filter
+
+    lam = np.where(np.isfinite(min_dist_m), 1.0 / np.maximum(min_dist_m, 1e-3), 0.0).astype(np.float32)
+    return uniform_filter(lam, LAMBDA_SMOOTHING_PX, mode="nearest")
+
+
+def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: FilterSettings) -> dict[str, np.ndarray]:
+    """Omega (rad / m) per pixel for every filtered buffer."""
+    from .flatland import brho_phong
+
+    pos, nrm = buffers["position"], buffers["normal"]
+    kind_real = buffers["M"] >= 0.5
+    kappa = curvature(pos, nrm, kind_real)
+    d_cam = np.linalg.norm(pos - camera_pos, axis=-1)
+    exps = buffers["phong_exponent"]
+    brho = np.zeros_like(exps)
+    for n in np.unique(exps[exps > 0]):
+        brho[exps == n] = brho_phong(float(n))
+    bands = {}
+    for name, (model, dist, _) in BUFFER_BANDS.items():
+        lam = occluder_slope(buffers[dist])
+        if model == "direct":
+            # Unoccluded (lambda = 0), only the environment frequencies the cosine passes
+            # survive the integral: |kappa| min(Be, Bf) (docs/fourier.md).
+            omega = np.where(lam > 0, (kappa + lam) * be + lam * settings.bf, kappa * min(be, settings.bf))
+        elif model == "indirect":
+            omega = (kappa + 2 * lam) * settings.bf
+        else:
+            omega = (kappa + lam) * be + (kappa + lam + 1.0 / np.maximum(d_cam, 1e-3)) * brho + lam * settings.bf
+        bands[name] = omega.astype(np.float32)
+    return bands
+
+
+class AxisAlignedFilter:
+    """The separable screen-space passes as Dr.Jit kernels (same code on CPU and GPU)."""
+
+    def __init__(self, intrinsics, camera_pos, settings: FilterSettings | None = None):
+        self.intr = intrinsics
+        self.camera_pos = np.asarray(camera_pos, np.float64)
+        self.settings = settings or FilterSettings()
+
+    def sigmas_px(self, bands: dict, buffers: dict) -> dict[str, np.ndarray]:
+        """Gaussian sigma in pixels per buffer: sigma_world / (metres per pixel there)."""
+        s = self.settings
+        metres_per_px = np.linalg.norm(buffers["position"] - self.camera_pos, axis=-1) / (0.5 * (self.intr.fx + self.intr.fy))
+        cap = s.max_radius_px / s.radius_in_sigmas
+        return {k: np.minimum(s.width_factor / np.maximum(b, 1e-6) / np.maximum(metres_per_px, 1e-6), cap).astype(np.float32)
+                for k, b in bands.items()}
+
+    def __call__(self, buffers: dict, bands: dict) -> tuple[dict, dict]:
+        """Filtered copies of the BUFFER_BANDS buffers, and the AOVs (band, sigma_px)."""
+        import drjit as dr
+        import mitsuba as mi
+
+        s = self.settings
+        h, w = buffers["M"].shape
+        sig_px = self.sigmas_px(bands, buffers)
+        dist = np.linalg.norm(buffers["position"] - self.camera_pos, axis=-1)
+        metres_per_px = dist / (0.5 * (self.intr.fx + self.intr.fy))
+        flat = lambda a: mi.Float(np.ascontiguousarray(a, np.float32).ravel())  # noqa: E731
+        geo = {
+            "pos": mi.Point3f(*(flat(buffers["position"][..., i]) for i in range(3))),
+            "nrm": mi.Vector3f(*(flat(buffers["normal"][..., i]) for i in range(3))),
+            "kind": mi.Bool(np.ascontiguousarray(buffers["M"] >= 0.5).ravel()),
+            "depth": flat(dist),
+        }
+        values = {k: [flat(buffers[k][..., c]) for c in range(3)] for k in BUFFER_BANDS}
+        inv2var = {k: flat(0.5 / np.maximum(sig_px[k] * metres_per_px, 1e-9) ** 2) for k in BUFFER_BANDS}
+        # Real buffers are filtered over the pixels holding real samples, virtual ones over
+        # those holding virtual samples: each pixel runs only the groups it needs.
+        m = buffers["M"].ravel()
+        for kind, holds in (("real", m > 0), ("virtual", m < 1)):
+            names = [k for k, v in BUFFER_BANDS.items() if v[2] == kind]
+            lanes = np.flatnonzero(holds)
+            if lanes.size == 0:
+                continue
+            valid = mi.Bool(holds)
+            sigma = np.max(np.stack([sig_px[k].ravel()[lanes] for k in names]), axis=0)
+            stride, taps = self.tap_layout(sigma)
+            for axis in (0, 1):
+                values = self._pass(values, names, mi.Int32(lanes.astype(np.int32)), valid, inv2var,
+                                    mi.Int32(stride), mi.Int32(taps), geo, axis, w, h)
+        dr.eval(values)
+        filtered = {k: np.stack([np.asarray(v, np.float32) for v in values[k]], -1).reshape(h, w, 3) for k in BUFFER_BANDS}
+        aovs = {**{f"band_{k}": bands[k] for k in BUFFER_BANDS}, **{f"sigma_px_{k}": sig_px[k] for k in BUFFER_BANDS}}
+        return filtered, aovs
+
+    def tap_layout(self, sigma_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per pixel: tap spacing (pixels) and taps per side, so that the taps reach
+        ``radius_in_sigmas`` sigma with at most ``max_taps_per_side`` taps per side."""
+        s = self.settings
+        reach = np.ceil(s.radius_in_sigmas * sigma_px)
+        stride = np.maximum(1, np.ceil(reach / s.max_taps_per_side)).astype(np.int32)
+        return stride, np.ceil(reach / stride).astype(np.int32)
+
+    def _pass(self, values, names, lanes, valid, inv2var, stride, taps, geo, axis, width, height):
+        """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels
+        ``lanes``; returns full-size arrays with those pixels replaced."""
+        import drjit as dr
+        import mitsuba as mi
+
+        s = self.settings
+        coord = lanes % width if axis == 0 else lanes // width
+        extent, step = (width, 1) if axis == 0 else (height, width)
+        pos = dr.gather(mi.Point3f, geo["pos"], lanes)
+        nrm = dr.gather(mi.Vector3f, geo["nrm"], lanes)
+        kind = dr.gather(mi.Bool, geo["kind"], lanes)
+        depth = dr.gather(mi.Float, geo["depth"], lanes)
+        a = {k: dr.gather(mi.Float, inv2var[k], lanes) for k in names}
+
+        def cond(k, *acc):
+            return k <= taps
+
+        def body(k, *acc):
+            c = coord + k * stride
+            inside = (c >= 0) & (c < extent)
+            j = mi.UInt32(dr.select(inside, lanes + k * stride * step, lanes))
+            ok = (inside & dr.gather(mi.Bool, valid, j, inside) & (dr.gather(mi.Bool, geo["kind"], j, inside) == kind)
+                  & (dr.dot(dr.gather(mi.Vector3f, geo["nrm"], j, inside), nrm) >= s.normal_cos)
+                  & (dr.abs(dr.gather(mi.Float, geo["depth"], j, inside) - depth) <= s.depth_tolerance * depth))
+            d2 = dr.squared_norm(dr.gather(mi.Point3f, geo["pos"], j, ok) - pos)
+            acc = list(acc)
+            for g, name in enumerate(names):
+                wgt = dr.select(ok, dr.exp(-d2 * a[name]), 0.0)
+                for ch in range(3):
+                    acc[4 * g + ch] = acc[4 * g + ch] + wgt * dr.gather(mi.Float, values[name][ch], j, ok)
+                acc[4 * g + 3] = acc[4 * g + 3] + wgt
+            return (k + 1, *acc)
+
+        n = dr.width(lanes)
+        out = dr.while_loop((-taps, *(dr.zeros(mi.Float, n) for _ in range(4 * len(names)))), cond, body)
+        result = dict(values)
+        for g, name in enumerate(names):
+            wsum = out[1 + 4 * g + 3]
+            new = []
+            for ch in range(3):
+                full = mi.Float(values[name][ch])  # a copy, so that the input stays intact
+                centre = dr.gather(mi.Float, values[name][ch], lanes)
+                dr.scatter(full, dr.select(wsum > 0, out[1 + 4 * g + ch] / dr.maximum(wsum, 1e-30), centre), lanes)
+                new.append(full)
+            result[name] = new
+        return result

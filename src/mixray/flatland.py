@@ -10,7 +10,8 @@ occluder edge at angle theta_occ and distance z, f the transfer:
   clamped cosine: cos^n(theta - kappa x + theta_v) max(cos theta, 0).
 
 Band limits, all by one rule (``band_limit``): the smallest frequency B holding a fraction
-(99 % by default) of the non-DC power of the function's spectrum. Be from Le's harmonics,
+(99 % by default) of the non-DC power of the function's spectrum. Be from Le's harmonics
+weighted as a shadow edge passes them into E (``edge_weighted_band``),
 Bf from the clamped cosine, Brho from the lobe cos^n (a function of angle), the measured
 bands of E from its spectrum over x. Frequencies are in radians per radian (harmonic
 numbers) for angular functions and radians per unit length for E.
@@ -47,6 +48,19 @@ def band_limit(freqs: np.ndarray, power: np.ndarray, fraction: float = 0.99) -> 
     order = np.argsort(freqs)
     cum = np.cumsum(power[order]) / power.sum()
     return float(freqs[order][np.searchsorted(cum, fraction - 1e-12)])
+
+
+def edge_weighted_band(freqs: np.ndarray, power: np.ndarray, fraction: float = 0.99) -> float:
+    """Be: the band of the environment as a moving shadow edge passes it into E.
+
+    E's x-derivative holds lambda Le(edge) c(edge), so Le's frequency a reaches E with
+    power |Le^(a)|^2 / Omega_x^2, Omega_x proportional to a: the 99 % rule is applied to
+    the environment's power weighted by 1 / a^2 (docs/fourier.md). Without the weight, an
+    HDR map's few bright texels put the 99 % point near the highest degree computed.
+    """
+    freqs = np.asarray(freqs, float)
+    keep = freqs > 0
+    return band_limit(freqs[keep], np.asarray(power, float)[keep] / freqs[keep] ** 2, fraction)
 
 
 def angular_band(values_on_circle: np.ndarray, fraction: float = 0.99) -> float:
@@ -139,7 +153,7 @@ def window_band(fraction: float = 0.99) -> float:
 
 def input_bands(cfg: FlatlandConfig, fraction: float = 0.99) -> dict:
     _, (k, power) = random_environment(cfg.be, cfg.seed)
-    bands = {"Be": band_limit(k, power, fraction), "Bf": bf_cosine(fraction)}
+    bands = {"Be": edge_weighted_band(k, power, fraction), "Bf": bf_cosine(fraction)}
     if cfg.exponent is not None:
         bands["Brho"] = brho_phong(cfg.exponent, fraction)
     return bands

@@ -12,7 +12,7 @@ import numpy as np
 
 from .composite import composite, estimate_exposure
 from .envmap import EnvSampler
-from .filter import filter_buffers
+from .filter import AxisAlignedFilter, FilterSettings, environment_band, pixel_bands
 from .realworld import RealWorldMap
 from .scene import Scene
 from .tracer import TraceSettings, trace
@@ -25,6 +25,7 @@ class Frame:
     buffers: dict[str, np.ndarray]  # unfiltered tracer buffers, see buffers.BUFFER_DOCS
     filtered: dict[str, np.ndarray]  # buffers after the filter stage
     layers: dict[str, np.ndarray]  # virtual_rgba (premultiplied), matte
+    filter_aovs: dict[str, np.ndarray]  # band_<buffer> (rad / m), sigma_px_<buffer>
     exposure: float
     timings_s: dict[str, float] = field(default_factory=dict)
     settings: dict = field(default_factory=dict)
@@ -56,6 +57,9 @@ class Renderer:
             self.table = self.sampler.table(seed=scene.trace.seed)
             # "fresh": independent samples from the continuous density (the paper's baseline).
             self.env = self.table if env_source == "table" else self.sampler
+        with timed(self.setup_timings, "environment_band"):
+            self.env_band = environment_band(scene.environment.radiance)
+        self.filter = AxisAlignedFilter(scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3], FilterSettings())
         with timed(self.setup_timings, "virtual_scene"):
             self.virtual = VirtualScene(scene.objects)
         with timed(self.setup_timings, "exposure"):
@@ -75,17 +79,23 @@ class Renderer:
         timings: dict[str, float] = {}
         with timed(timings, "trace"):
             buffers = trace(self.realmap, self.virtual, self.env, self.cam_radiance, settings)
+        aovs: dict[str, np.ndarray] = {}
         with timed(timings, "filter"):
-            fbuf = filter_buffers(buffers) if filtered else dict(buffers)
+            fbuf = dict(buffers)
+            if filtered:
+                bands = pixel_bands(buffers, self.env_band, self.scene.capture.cam_to_world[:3, 3], self.filter.settings)
+                smoothed, aovs = self.filter(buffers, bands)
+                fbuf.update(smoothed)
         with timed(timings, "composite"):
             out = composite(fbuf, self.scene.capture.color, self.exposure)
         return Frame(
             composite=out["composite"], buffers=buffers, filtered=fbuf,
-            layers={"virtual_rgba": out["virtual_rgba"], "matte": out["matte"]},
+            layers={"virtual_rgba": out["virtual_rgba"], "matte": out["matte"]}, filter_aovs=aovs,
             exposure=float(self.exposure), timings_s={**self.setup_timings, **timings},
             settings={"aa": settings.aa, "secondary": settings.secondary, "seed": settings.seed,
                       "filtered": filtered, "exposure": float(self.exposure),
                       "exposure_source": "auto" if self.scene.capture.exposure is None else "scene",
+                      "environment_band": self.env_band, "filter": vars(self.filter.settings),
                       "march": vars(self.scene.march)},
         )
 

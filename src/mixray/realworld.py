@@ -92,22 +92,37 @@ def backproject(depth_m: np.ndarray, intr) -> np.ndarray:
     return np.stack([(u - intr.cx) / intr.fx * depth_m, (v - intr.cy) / intr.fy * depth_m, depth_m], axis=-1)
 
 
-def normals_from_points(points: np.ndarray) -> np.ndarray:
-    """Unit normals (camera frame) facing the camera, from one-sided differences."""
+NORMAL_BASELINE_PX = 3
 
-    def one_sided(axis):
-        fwd = np.roll(points, -1, axis=axis) - points
-        bwd = points - np.roll(points, 1, axis=axis)
-        # Borders: use the difference that stays inside the image.
-        first = [slice(None)] * 3
-        last = [slice(None)] * 3
-        first[axis], last[axis] = 0, -1
-        bwd[tuple(first)] = fwd[tuple(first)]
-        fwd[tuple(last)] = bwd[tuple(last)]
-        use_fwd = np.abs(fwd[..., 2]) <= np.abs(bwd[..., 2])
-        return np.where(use_fwd[..., None], fwd, bwd)
 
-    n = np.cross(one_sided(1), one_sided(0))
+def normals_from_points(points: np.ndarray, baseline: int = NORMAL_BASELINE_PX) -> np.ndarray:
+    """Unit normals (camera frame) facing the camera.
+
+    Tangents are central differences over +-``baseline`` pixels: the Kinect's depth is
+    quantised in disparity, a staircase on slanted surfaces, and differences over one pixel
+    (or the flatter of the two one-sided ones) tilt normals towards the camera by several
+    degrees. Where one side crosses a depth edge (its depth change more than twice the other
+    side's), the other side's one-sided difference is used instead.
+    """
+
+    def tangent(axis):
+        pad = [(0, 0)] * 3
+        pad[axis] = (baseline, baseline)
+        padded = np.pad(points, pad, mode="edge")
+        n = points.shape[axis]
+        fwd = np.take(padded, np.arange(2 * baseline, n + 2 * baseline), axis=axis) - points
+        bwd = points - np.take(padded, np.arange(0, n), axis=axis)
+        zf, zb = np.abs(fwd[..., 2]), np.abs(bwd[..., 2])
+        central = (fwd + bwd)
+        use_central = (zf <= 2 * zb + 1e-4) & (zb <= 2 * zf + 1e-4)
+        one_sided = np.where((zf <= zb)[..., None], fwd, bwd)
+        t = np.where(use_central[..., None], central, one_sided)
+        # Image borders: the padded side is a zero difference; use the inner side.
+        zero_f, zero_b = np.all(fwd == 0, axis=-1), np.all(bwd == 0, axis=-1)
+        t = np.where(zero_f[..., None], bwd, np.where(zero_b[..., None], fwd, t))
+        return t
+
+    n = np.cross(tangent(1), tangent(0))
     n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
     facing = np.sum(n * points, axis=-1) > 0
     n[facing] *= -1
@@ -116,9 +131,9 @@ def normals_from_points(points: np.ndarray) -> np.ndarray:
 
 @dataclass
 class MarchSettings:
-    t_start_m: float = 0.01
+    t_start_m: float = 0.03
     growth: float = 1.35
-    steps: int = 24
+    steps: int = 20
     thickness_m: float = 0.03
     near_m: float = 0.05
 

@@ -181,6 +181,7 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
         e_dir_r=dr.select(is_real & unoccluded_r, e_sample, zero),
         e_dir_rv=dr.select(unoccluded_rv, e_sample, zero),
         dist_dir=dr.select(lit, dr.minimum(hit_dist_v, hit_dist_r), dr.inf),
+        dist_dir_r=dr.select(lit, hit_dist_r, dr.inf),
     )
 
     # --- Indirect illumination (lines 26-40)
@@ -196,6 +197,7 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
     out["e_ind_rv"] = l_ind_rv * weight
     out["e_ind_r"] = dr.select(is_real & hit_r, l_ind_r * weight, zero)
     out["dist_ind"] = dr.select(valid, dr.minimum(hit_dist_v, hit_dist_r), dr.inf)
+    out["dist_ind_r"] = dr.select(valid, hit_dist_r, dr.inf)
     if glossy_scene:  # Phong-lobe radiance, direct + indirect
         lobe_env, _ = phong_lobe(wo, n, d_env, p["exponent"])
         lobe_i, _ = phong_lobe(wo, n, wi, p["exponent"])
