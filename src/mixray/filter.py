@@ -93,6 +93,12 @@ def environment_band(radiance: np.ndarray, l_max: int = 64, fraction: float = 0.
     return edge_weighted_band(np.arange(l_max + 1), power, fraction)
 
 
+def _norm3(v: np.ndarray) -> np.ndarray:
+    """|v| over the last axis of size 3 (explicit sums: NumPy's axis reductions over a
+    length-3 axis are several times slower)."""
+    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2])
+
+
 def _one_sided_rate(a: np.ndarray, p: np.ndarray, ok: np.ndarray, axis: int, step: int = 2) -> np.ndarray:
     """|a(i + s) - a(i)| / |p(i + s) - p(i)| per pixel, the smaller of the two sides, over
     neighbours flagged ``ok``; +inf where neither side is usable."""
@@ -105,8 +111,8 @@ def _one_sided_rate(a: np.ndarray, p: np.ndarray, ok: np.ndarray, axis: int, ste
 
     rates = []
     for k in (step, -step):
-        da = np.linalg.norm(shifted(a, k) - a, axis=-1)
-        dp = np.linalg.norm(shifted(p, k) - p, axis=-1)
+        da = _norm3(shifted(a, k) - a)
+        dp = _norm3(shifted(p, k) - p)
         good = shifted(ok, k) & ok & np.isfinite(da) & (dp > 1e-6)
         rates.append(np.where(good, da / np.where(good, dp, 1.0), np.inf))
     return np.minimum(*rates)
@@ -128,7 +134,7 @@ def curvature(position: np.ndarray, normal: np.ndarray, kind_real: np.ndarray) -
     from scipy.ndimage import uniform_filter
 
     smooth = np.stack([uniform_filter(normal[..., i], NORMAL_SMOOTHING_PX, mode="nearest") for i in range(3)], -1)
-    smooth /= np.maximum(np.linalg.norm(smooth, axis=-1, keepdims=True), 1e-12)
+    smooth /= np.maximum(_norm3(smooth), 1e-12)[..., None]
     kappas = []
     for axis in (0, 1):
         same = kind_real == np.roll(kind_real, -CURVATURE_BASELINE_PX, axis=axis)
@@ -160,14 +166,15 @@ def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: Filt
     pos, nrm = buffers["position"], buffers["normal"]
     kind_real = buffers["M"] >= 0.5
     kappa = curvature(pos, nrm, kind_real)
-    d_cam = np.linalg.norm(pos - camera_pos, axis=-1)
+    d_cam = _norm3(pos - camera_pos)
     exps = buffers["phong_exponent"]
     brho = np.zeros_like(exps)
     for n in np.unique(exps[exps > 0]):
         brho[exps == n] = brho_phong(float(n))
     bands = {}
+    slopes = {d: occluder_slope(buffers[d]) for d in {v[1] for v in BUFFER_BANDS.values()}}
     for name, (model, dist, _) in BUFFER_BANDS.items():
-        lam = occluder_slope(buffers[dist])
+        lam = slopes[dist]
         if model == "direct":
             # Unoccluded (lambda = 0), only the environment frequencies the cosine passes
             # survive the integral: |kappa| min(Be, Bf) (docs/fourier.md).
@@ -191,7 +198,7 @@ class AxisAlignedFilter:
     def sigmas_px(self, bands: dict, buffers: dict) -> dict[str, np.ndarray]:
         """Gaussian sigma in pixels per buffer: sigma_world / (metres per pixel there)."""
         s = self.settings
-        metres_per_px = np.linalg.norm(buffers["position"] - self.camera_pos, axis=-1) / (0.5 * (self.intr.fx + self.intr.fy))
+        metres_per_px = _norm3(buffers["position"] - self.camera_pos) / (0.5 * (self.intr.fx + self.intr.fy))
         cap = s.max_radius_px / s.radius_in_sigmas
         return {k: np.minimum(s.width_factor / np.maximum(b, 1e-6) / np.maximum(metres_per_px, 1e-6), cap).astype(np.float32)
                 for k, b in bands.items()}
@@ -204,7 +211,7 @@ class AxisAlignedFilter:
         s = self.settings
         h, w = buffers["M"].shape
         sig_px = self.sigmas_px(bands, buffers)
-        dist = np.linalg.norm(buffers["position"] - self.camera_pos, axis=-1)
+        dist = _norm3(buffers["position"] - self.camera_pos)
         metres_per_px = dist / (0.5 * (self.intr.fx + self.intr.fy))
         flat = lambda a: mi.Float(np.ascontiguousarray(a, np.float32).ravel())  # noqa: E731
         geo = {

@@ -1,0 +1,90 @@
+"""The axis-aligned filter: invariants with reasons."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mixray import Renderer
+from mixray.capture import Intrinsics
+from mixray.envmap import constant_environment
+from mixray.filter import BUFFER_BANDS, curvature, environment_band, pixel_bands
+from mixray.scene import Scene
+from mixray.synthetic import plane_capture
+from mixray.tracer import TraceSettings
+
+
+@pytest.fixture(scope="module")
+def plane_frame():
+    """A fronto-parallel real plane under a white furnace: unoccluded and flat everywhere."""
+    intr = Intrinsics(60.0, 60.0, 32.0, 24.0)
+    capture = plane_capture([0, 0, 2.0], [0, 0, -1], intr, 64, 48)
+    r = Renderer(Scene(capture, constant_environment(), [], TraceSettings(aa=4, secondary=4)))
+    return r, r.render(seed=1, filtered=False)
+
+
+def run_filter(r, buffers):
+    bands = pixel_bands(buffers, r.env_band, r.scene.capture.cam_to_world[:3, 3], r.filter.settings)
+    return r.filter(buffers, bands)
+
+
+def test_constant_buffer_is_unchanged(plane_frame):
+    r, f = plane_frame
+    b = dict(f.buffers)
+    for k in BUFFER_BANDS:
+        b[k] = np.full_like(b[k], 0.37)
+    out, aovs = run_filter(r, b)
+    for k in ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv"):  # the real plane's buffers
+        assert np.allclose(out[k], 0.37, rtol=1e-6), k
+    assert set(aovs) == {f"band_{k}" for k in BUFFER_BANDS} | {f"sigma_px_{k}" for k in BUFFER_BANDS}
+
+
+def test_smooth_region_mean_is_kept_and_noise_falls(plane_frame):
+    r, f = plane_frame
+    out, aovs = run_filter(r, f.buffers)
+    e_in, e_out = f.buffers["E_dir_r"][..., 1], out["E_dir_r"][..., 1]
+    # A normalised filter keeps the mean; borders see one-sided kernels, hence 1 %.
+    assert abs(e_out.mean() / e_in.mean() - 1) < 0.01
+    # Flat and unoccluded: band 0, the widest filter (the radius clamp), so the noise of
+    # 16 samples falls by far more than the 4x that 16x the samples would give.
+    assert np.all(aovs["band_E_dir_r"] == 0)
+    assert e_out.std() < e_in.std() / 4
+
+
+def test_nothing_leaks_across_the_real_virtual_boundary(plane_frame):
+    r, f = plane_frame
+    b = {k: v.copy() for k, v in f.buffers.items()}
+    h, w = b["M"].shape
+    virtual = np.zeros((h, w), bool)
+    virtual[:, w // 2:] = True  # same plane, same normals: only the kind differs
+    b["M"] = np.where(virtual, 0.0, 1.0).astype(np.float32)
+    for k, (_, _, kind) in BUFFER_BANDS.items():
+        inside = ~virtual if kind == "real" else virtual
+        value = np.where(inside, 1.0 if kind == "real" else 5.0, 100.0).astype(np.float32)
+        b[k] = np.repeat(value[..., None], 3, axis=2)
+    out, _ = run_filter(r, b)
+    for k, (_, _, kind) in BUFFER_BANDS.items():
+        inside = ~virtual if kind == "real" else virtual
+        assert np.allclose(out[k][inside], 1.0 if kind == "real" else 5.0), k
+
+
+def test_curvature_of_a_sphere_is_one_over_radius():
+    h = w = 64
+    v, u = np.mgrid[0:h, 0:w]
+    radius = 2.0
+    x, y = (u - 32) * 0.01, (v - 32) * 0.01  # metres
+    z = np.sqrt(radius**2 - x**2 - y**2)
+    pos = np.stack([x, y, -z], -1).astype(np.float32)
+    nrm = (pos / radius).astype(np.float32)
+    kappa = curvature(pos, nrm, np.ones((h, w), bool))
+    assert np.allclose(kappa[16:48, 16:48], 1 / radius, rtol=0.02)
+
+
+def test_environment_band_orders_soft_and_sharp_maps():
+    h, w = 64, 128
+    theta = (np.arange(h) + 0.5) / h * np.pi
+    smooth = np.repeat((1 + 0.5 * np.cos(theta))[:, None, None], w, 1).repeat(3, 2).astype(np.float32)
+    sun = np.full((h, w, 3), 0.1, np.float32)
+    sun[10, 40] = 5000.0  # one very bright texel
+    assert environment_band(smooth) <= 2
+    assert environment_band(sun) > 20
