@@ -130,11 +130,13 @@ def test_render_writes_every_output(tmp_path):
     out = tmp_path / "out"
     result = CliRunner().invoke(app, ["render", str(path), "--out", str(out), "--seed", "3"])
     assert result.exit_code == 0, result.output
-    names = sorted(p.name for p in out.iterdir())
-    assert names == ["buffers.exr", "composite.exr", "composite.png", "layers.exr", "report.json"]
-    import json
-
     from mixray.outputs import read_exr
+
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["buffers.exr", "composite.exr", "composite.png", "filter.exr", "filter_sigma.png", "layers.exr", "report.json"]
+    aovs = read_exr(str(out / "filter.exr"))
+    assert {"band_E_dir_rv", "sigma_px_E_dir_rv", "sigma_px_L_glossy"} <= set(aovs)
+    import json
 
     report = json.loads((out / "report.json").read_text())
     assert report["seed"] == 3 and {"trace", "filter", "composite"} <= set(report["timings_s"])
@@ -149,7 +151,7 @@ def test_render_writes_every_output(tmp_path):
     assert np.allclose(layers["virtual.A"], 1 - buffers["M"])
 
 
-@pytest.mark.parametrize("command", ["render", "demo", "bench"])
+@pytest.mark.parametrize("command", ["render", "demo", "bench", "flatland", "eval-filter"])
 def test_every_command_has_help_with_example(command):
     result = CliRunner().invoke(app, [command, "--help"])
     assert result.exit_code == 0

@@ -49,14 +49,14 @@ def mean_frames(renderer: Renderer, seeds, progress=None) -> tuple[np.ndarray, d
     return composite(mean, renderer.scene.capture.color, renderer.exposure)["composite"], mean
 
 
-def oidn_denoise(frame, scene):
-    """OIDN on the unfiltered composite with albedo and normal auxiliary images."""
+def oidn_denoise(color: np.ndarray, frame, scene) -> np.ndarray:
+    """OIDN on ``color`` (the unfiltered composite) with albedo and normal auxiliary images."""
     import pyoidn
 
     m = frame.buffers["M"][..., None]
     albedo = np.clip(m * scene.capture.color + (1 - m) * frame.buffers["k_V"], 0, 1).astype(np.float32)
     normal = frame.buffers["normal"].astype(np.float32)
-    return pyoidn.denoise(np.ascontiguousarray(frame.composite, np.float32), albedo, normal, hdr=True, clean_aux=True)
+    return pyoidn.denoise(np.ascontiguousarray(color, np.float32), albedo, normal, hdr=True, clean_aux=True)
 
 
 def evaluate_scene(scene, reference_spp: int = 4096, repeats: int = 5, progress=None) -> dict:
@@ -67,7 +67,7 @@ def evaluate_scene(scene, reference_spp: int = 4096, repeats: int = 5, progress=
     frame = renderer.render(seed=0, filtered=True)
     # The unfiltered composite of the very samples the filter saw.
     unfiltered = composite(frame.buffers, scene.capture.color, frame.exposure)["composite"]
-    oidn = oidn_denoise(frame, scene)
+    oidn = oidn_denoise(unfiltered, frame, scene)
 
     # Timings, warm, in this run: the filter stage alone and OIDN on the same image.
     cam = scene.capture.cam_to_world[:3, 3]
@@ -78,14 +78,14 @@ def evaluate_scene(scene, reference_spp: int = 4096, repeats: int = 5, progress=
 
     filter_times, oidn_times = [], []
     run_filter()
-    oidn_denoise(frame, scene)
+    oidn_denoise(unfiltered, frame, scene)
     for _ in range(repeats):
         t: dict = {}
         with timed(t, "f"):
             run_filter()
         filter_times.append(t["f"])
         t0 = time.perf_counter()
-        oidn_denoise(frame, scene)
+        oidn_denoise(unfiltered, frame, scene)
         oidn_times.append(time.perf_counter() - t0)
 
     r_u16, r_f16 = rmse(unfiltered, ref), rmse(frame.composite, ref)
