@@ -88,3 +88,4 @@ def test_environment_band_orders_soft_and_sharp_maps():
     sun[10, 40] = 5000.0  # one very bright texel
     assert environment_band(smooth) <= 2
     assert environment_band(sun) > 20
+    assert environment_band(np.ones((h, w, 3), np.float32)) == 0  # a furnace has no band

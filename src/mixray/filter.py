@@ -68,7 +68,7 @@ def environment_band(radiance: np.ndarray, l_max: int = 64, fraction: float = 0.
 
     Spherical-harmonic power per degree C_l = sum_m |a_lm|^2, computed by an FFT over each
     row (the m's) and a quadrature over rows with the normalised associated Legendre
-    functions, on a map box-filtered to 2 (l_max + 1) rows.
+    functions, on a map box-filtered to about 2 (l_max + 1) rows.
     """
     from scipy.special import sph_harm_y
 
@@ -76,20 +76,26 @@ def environment_band(radiance: np.ndarray, l_max: int = 64, fraction: float = 0.
     from .flatland import edge_weighted_band
 
     lum = radiance @ LUMINANCE
+    l_max = min(l_max, lum.shape[0] // 2 - 1)  # what the map's rows can resolve
     rows = 2 * (l_max + 1)
     h, w = lum.shape
     fy, fx = max(1, h // rows), max(1, w // (2 * rows))
     lum = lum[: h // fy * fy, : w // fx * fx].reshape(h // fy, fy, w // fx, fx).mean(axis=(1, 3))
     h, w = lum.shape
-    theta = (np.arange(h) + 0.5) * np.pi / h
+    # Texels are constant over their row's band of theta: integrate Y_lm sin(theta) over each
+    # band exactly enough (4 midpoints per row), or a constant map leaks power into high l.
+    sub = 4
+    theta = (np.arange(h * sub) + 0.5) * np.pi / (h * sub)
+    weight = np.sin(theta) * (np.pi / (h * sub))
     f_m = np.fft.rfft(lum, axis=1) * (2 * np.pi / w)  # integral over phi of L e^{-i m phi}
     power = np.zeros(l_max + 1)
-    weight = np.sin(theta) * (np.pi / h)
     for m in range(min(l_max, f_m.shape[1] - 1) + 1):
         ls = np.arange(m, l_max + 1)
-        y = sph_harm_y(ls[:, None], m, theta[None, :], 0.0).real  # N_lm P_l^m(cos theta)
-        a_lm = y @ (f_m[:, m] * weight)
+        y = sph_harm_y(ls[:, None], m, theta[None, :], 0.0).real * weight  # N_lm P_l^m(cos theta)
+        a_lm = y.reshape(len(ls), h, sub).sum(axis=2) @ f_m[:, m]
         power[m:] += (1 if m == 0 else 2) * np.abs(a_lm) ** 2
+    if power[1:].sum() <= 1e-6 * power[0]:  # constant up to quadrature error (~1e-9 per l): no band
+        return 0.0
     return edge_weighted_band(np.arange(l_max + 1), power, fraction)
 
 
