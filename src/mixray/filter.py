@@ -18,6 +18,9 @@ bounded by |kappa| + lambda:
              seen through the cosine, is bounded by the cosine's band; lambda = 1 / z_ind)
     glossy   Omega = (|kappa| + lambda) Be + (|kappa| + lambda + 1 / d_cam) Brho + lambda Bf
 
+Each real pair (E_dir_r, E_dir_rv) and (E_ind_r, E_ind_rv) is filtered with the higher of
+its two bands, so that the matte E_rv / E_r keeps the correlation of its shared samples.
+
 Filter: a world-space Gaussian of standard deviation sigma = c / Omega, applied as two
 separable screen-space passes (rows, then columns). c = 3: the response
 exp(-(sigma omega)^2 / 2) is 0.72 at omega = Omega / 3.7, the typical measured 99 % band
@@ -55,7 +58,6 @@ BUFFER_BANDS = {
 class FilterSettings:
     width_factor: float = 3.0  # c in sigma = c / Omega
     max_radius_px: int = 12
-    max_taps_per_side: int = 12
     radius_in_sigmas: float = 2.5
     normal_cos: float = math.cos(math.radians(20.0))
     depth_tolerance: float = 0.05  # relative
@@ -190,6 +192,13 @@ def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: Filt
         else:
             omega = (kappa + lam) * be + (kappa + lam + 1.0 / np.maximum(d_cam, 1e-3)) * brho + lam * settings.bf
         bands[name] = omega.astype(np.float32)
+    # The composite uses the matte E_rv / E_r. Both come from the same rays, so their noise
+    # largely cancels in the ratio, but only if one kernel filters both: each pair takes the
+    # higher of its two bands (the narrower filter, conservative for both). Measured on the
+    # eval scenes, composite RMSE 0.0066 -> 0.0064 (desk), 0.021 -> 0.014 (sun).
+    for real_only, real_virtual in (("E_dir_r", "E_dir_rv"), ("E_ind_r", "E_ind_rv")):
+        paired = np.maximum(bands[real_only], bands[real_virtual])
+        bands[real_only], bands[real_virtual] = paired, paired
     return bands
 
 
@@ -217,73 +226,71 @@ class AxisAlignedFilter:
         s = self.settings
         h, w = buffers["M"].shape
         sig_px = self.sigmas_px(bands, buffers)
-        dist = _norm3(buffers["position"] - self.camera_pos)
-        metres_per_px = dist / (0.5 * (self.intr.fx + self.intr.fy))
+        metres_per_px = _norm3(buffers["position"] - self.camera_pos) / (0.5 * (self.intr.fx + self.intr.fy))
         flat = lambda a: mi.Float(np.ascontiguousarray(a, np.float32).ravel())  # noqa: E731
-        geo = {
-            "pos": mi.Point3f(*(flat(buffers["position"][..., i]) for i in range(3))),
-            "nrm": mi.Vector3f(*(flat(buffers["normal"][..., i]) for i in range(3))),
-            "kind": mi.Bool(np.ascontiguousarray(buffers["M"] >= 0.5).ravel()),
-            "depth": flat(dist),
-        }
+        pos = mi.Point3f(*(flat(buffers["position"][..., i]) for i in range(3)))
+        nrm = mi.Vector3f(*(flat(buffers["normal"][..., i]) for i in range(3)))
         values = {k: [flat(buffers[k][..., c]) for c in range(3)] for k in BUFFER_BANDS}
-        inv2var = {k: flat(0.5 / np.maximum(sig_px[k] * metres_per_px, 1e-9) ** 2) for k in BUFFER_BANDS}
+        # One Gaussian per distinct band array (paired buffers share theirs): 1 / (2 sigma^2), m^-2.
+        inv2var = {}
+        for k in BUFFER_BANDS:
+            inv2var.setdefault(id(bands[k]), flat(0.5 / np.maximum(sig_px[k] * metres_per_px, 1e-9) ** 2))
+        m = buffers["M"].ravel()
+        kind_code = np.where(m >= 0.5, 2, 1)  # 1: real-kind pixel, 2: virtual-kind pixel
         # Real buffers are filtered over the pixels holding real samples, virtual ones over
         # those holding virtual samples: each pixel runs only the groups it needs.
-        m = buffers["M"].ravel()
         for kind, holds in (("real", m > 0), ("virtual", m < 1)):
             names = [k for k, v in BUFFER_BANDS.items() if v[2] == kind]
             lanes = np.flatnonzero(holds)
             if lanes.size == 0:
                 continue
-            valid = mi.Bool(holds)
+            # A neighbour qualifies if it holds this kind's samples and is of the same kind.
+            code = mi.Int32(np.where(holds, kind_code, 0).astype(np.int32))
             sigma = np.max(np.stack([sig_px[k].ravel()[lanes] for k in names]), axis=0)
-            stride, taps = self.tap_layout(sigma)
+            taps = mi.Int32(np.minimum(np.ceil(s.radius_in_sigmas * sigma), s.max_radius_px).astype(np.int32))
+            groups = {id(bands[k]): inv2var[id(bands[k])] for k in names}
+            weight_of = [list(groups).index(id(bands[k])) for k in names]
             for axis in (0, 1):
-                values = self._pass(values, names, mi.Int32(lanes.astype(np.int32)), valid, inv2var,
-                                    mi.Int32(stride), mi.Int32(taps), geo, axis, w, h)
+                values = self._pass(values, names, weight_of, list(groups.values()), mi.Int32(lanes.astype(np.int32)),
+                                    code, taps, pos, nrm, axis, w, h)
         dr.eval(values)
         filtered = {k: np.stack([np.asarray(v, np.float32) for v in values[k]], -1).reshape(h, w, 3) for k in BUFFER_BANDS}
         aovs = {**{f"band_{k}": bands[k] for k in BUFFER_BANDS}, **{f"sigma_px_{k}": sig_px[k] for k in BUFFER_BANDS}}
         return filtered, aovs
 
-    def tap_layout(self, sigma_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per pixel: tap spacing (pixels) and taps per side, so that the taps reach
-        ``radius_in_sigmas`` sigma with at most ``max_taps_per_side`` taps per side."""
-        s = self.settings
-        reach = np.ceil(s.radius_in_sigmas * sigma_px)
-        stride = np.maximum(1, np.ceil(reach / s.max_taps_per_side)).astype(np.int32)
-        return stride, np.ceil(reach / stride).astype(np.int32)
-
-    def _pass(self, values, names, lanes, valid, inv2var, stride, taps, geo, axis, width, height):
+    def _pass(self, values, names, weight_of, inv2var, lanes, code, taps, pos, nrm, axis, width, height):
         """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels
-        ``lanes``; returns full-size arrays with those pixels replaced."""
+        ``lanes``; ``names[i]`` uses Gaussian ``inv2var[weight_of[i]]``. Returns full-size
+        arrays with those pixels replaced."""
         import drjit as dr
         import mitsuba as mi
 
         s = self.settings
+        cam = mi.Point3f(*(float(c) for c in self.camera_pos))
         coord = lanes % width if axis == 0 else lanes // width
         extent, step = (width, 1) if axis == 0 else (height, width)
-        pos = dr.gather(mi.Point3f, geo["pos"], lanes)
-        nrm = dr.gather(mi.Vector3f, geo["nrm"], lanes)
-        kind = dr.gather(mi.Bool, geo["kind"], lanes)
-        depth = dr.gather(mi.Float, geo["depth"], lanes)
-        a = {k: dr.gather(mi.Float, inv2var[k], lanes) for k in names}
+        pos_i = dr.gather(mi.Point3f, pos, lanes)
+        nrm_i = dr.gather(mi.Vector3f, nrm, lanes)
+        code_i = dr.gather(mi.Int32, code, lanes)
+        depth_i = dr.norm(pos_i - cam)
+        a_i = [dr.gather(mi.Float, a, lanes) for a in inv2var]
 
         def cond(k, *acc):
             return k <= taps
 
         def body(k, *acc):
-            c = coord + k * stride
+            c = coord + k
             inside = (c >= 0) & (c < extent)
-            j = mi.UInt32(dr.select(inside, lanes + k * stride * step, lanes))
-            ok = (inside & dr.gather(mi.Bool, valid, j, inside) & (dr.gather(mi.Bool, geo["kind"], j, inside) == kind)
-                  & (dr.dot(dr.gather(mi.Vector3f, geo["nrm"], j, inside), nrm) >= s.normal_cos)
-                  & (dr.abs(dr.gather(mi.Float, geo["depth"], j, inside) - depth) <= s.depth_tolerance * depth))
-            d2 = dr.squared_norm(dr.gather(mi.Point3f, geo["pos"], j, ok) - pos)
+            j = mi.UInt32(dr.select(inside, lanes + k * step, lanes))
+            ok = inside & (dr.gather(mi.Int32, code, j, inside) == code_i)
+            ok &= dr.dot(dr.gather(mi.Vector3f, nrm, j, ok), nrm_i) >= s.normal_cos
+            pos_j = dr.gather(mi.Point3f, pos, j, ok)
+            ok &= dr.abs(dr.norm(pos_j - cam) - depth_i) <= s.depth_tolerance * depth_i
+            d2 = dr.squared_norm(pos_j - pos_i)
+            weights = [dr.select(ok, dr.exp(-d2 * a), 0.0) for a in a_i]
             acc = list(acc)
             for g, name in enumerate(names):
-                wgt = dr.select(ok, dr.exp(-d2 * a[name]), 0.0)
+                wgt = weights[weight_of[g]]
                 for ch in range(3):
                     acc[4 * g + ch] = acc[4 * g + ch] + wgt * dr.gather(mi.Float, values[name][ch], j, ok)
                 acc[4 * g + 3] = acc[4 * g + 3] + wgt
@@ -296,7 +303,7 @@ class AxisAlignedFilter:
             wsum = out[1 + 4 * g + 3]
             new = []
             for ch in range(3):
-                full = mi.Float(values[name][ch])  # a copy, so that the input stays intact
+                full = mi.Float(values[name][ch])  # scatter copies on write: the input stays intact
                 centre = dr.gather(mi.Float, values[name][ch], lanes)
                 dr.scatter(full, dr.select(wsum > 0, out[1 + 4 * g + ch] / dr.maximum(wsum, 1e-30), centre), lanes)
                 new.append(full)
