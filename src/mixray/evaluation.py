@@ -63,6 +63,9 @@ def evaluate_scene(scene, reference_spp: int = 4096, repeats: int = 5, progress=
     renderer = Renderer(scene)
     n_ref = max(1, reference_spp // 16)
     ref, ref_buf = mean_frames(renderer, range(1000, 1000 + n_ref), progress)
+    # Silhouette pixels: 4 anti-aliasing samples give M in steps of 1/4, an edge noise no
+    # irradiance filter touches; reported apart so that the filter's share is visible.
+    silhouette = (ref_buf["M"] > 0) & (ref_buf["M"] < 1)
     u1024, _ = mean_frames(renderer, range(1, 65), progress)
     frame = renderer.render(seed=0, filtered=True)
     # The unfiltered composite of the very samples the filter saw.
@@ -95,6 +98,10 @@ def evaluate_scene(scene, reference_spp: int = 4096, repeats: int = 5, progress=
         "rmse_unfiltered16": r_u16, "rmse_filtered16": r_f16, "rmse_oidn16": rmse(oidn, ref),
         "rmse_unfiltered1024": rmse(u1024, ref),
         "equal_quality_spp": 16 * (r_u16 / r_f16) ** 2,
+        "silhouette_fraction": float(silhouette.mean()),
+        "without_silhouettes": {name: rmse(img[~silhouette], ref[~silhouette]) for name, img in
+                                (("rmse_unfiltered16", unfiltered), ("rmse_filtered16", frame.composite),
+                                 ("rmse_oidn16", oidn), ("rmse_unfiltered1024", u1024))},
         "reference_spp": 16 * n_ref, "reference_noise_rmse": r_u16 / np.sqrt(n_ref),
         "filter_s_median": statistics.median(filter_times), "oidn_s_median": statistics.median(oidn_times),
         "per_buffer": per_buffer, "environment_band": renderer.env_band,
