@@ -92,7 +92,7 @@ def raw_ray_test_rate(renderer: Renderer, n_rays: int, repeats: int) -> float:
     return n_rays / statistics.median(_median_times(cast, repeats))
 
 
-def depth_mesh_dict(renderer: Renderer, max_edge_ratio: float = 0.05) -> dict:
+def depth_mesh(renderer: Renderer, max_edge_ratio: float = 0.05):
     """The filled depth map as a Mitsuba triangle mesh (world frame), its pixel colours as
     diffuse albedo (L_cam / max, a plausible guess; it only has to cost the same). Triangles
     across depth edges (an edge longer than ``max_edge_ratio`` x depth) are dropped."""
@@ -147,7 +147,7 @@ def peer_scene(renderer: Renderer, spp: int = 16):
         },
         "env": {"type": "envmap", "bitmap": mi.Bitmap(s.environment.radiance),
                 "to_world": mi.ScalarTransform4f(env_to_world.tolist())},
-        "real": depth_mesh_dict(renderer),
+        "real": depth_mesh(renderer),
         **objects,
     })
 

@@ -148,7 +148,7 @@ def _material(f: _Fields, base: str) -> Material:
     return m
 
 
-def _object(f: _Fields, base: str, index: int) -> VirtualObject:
+def _object(f: _Fields, base: str) -> VirtualObject:
     path = f.path("mesh", base)
     scale = f.table.get("scale", 1.0)
     scale = f.vector("scale", 3) if isinstance(scale, list) else f.number("scale", 1.0, positive=True)
@@ -188,7 +188,7 @@ def load_scene(path: str | os.PathLike) -> Scene:
     objects_doc = doc.get("object", [])
     if not isinstance(objects_doc, list):
         raise InputError(path, "object", "use [[object]] tables")
-    objects = [_object(_Fields(path, f"object[{i}]", o, "object"), base, i) for i, o in enumerate(objects_doc)]
+    objects = [_object(_Fields(path, f"object[{i}]", o, "object"), base) for i, o in enumerate(objects_doc)]
     r = _Fields(path, "render", doc.get("render", {}), "render")
     trace = TraceSettings(aa=r.number("aa", 4, integer=True, minimum=1),
                           secondary=r.number("secondary", 4, integer=True, minimum=1),
