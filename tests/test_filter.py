@@ -8,7 +8,7 @@ import pytest
 from mixray import Renderer
 from mixray.capture import Intrinsics
 from mixray.envmap import constant_environment
-from mixray.filter import BUFFER_BANDS, curvature, environment_band, pixel_bands
+from mixray.filter import BUFFER_BANDS, curvature, environment_band
 from mixray.scene import Scene
 from mixray.synthetic import plane_capture
 from mixray.tracer import TraceSettings
@@ -24,8 +24,7 @@ def plane_frame():
 
 
 def run_filter(r, buffers):
-    bands = pixel_bands(buffers, r.env_band, r.scene.capture.cam_to_world[:3, 3], r.filter.settings)
-    return r.filter(buffers, bands)
+    return r.filter_buffers(buffers)
 
 
 def test_constant_buffer_is_unchanged(plane_frame):

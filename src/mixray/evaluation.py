@@ -19,7 +19,6 @@ import time
 import numpy as np
 
 from .composite import composite
-from .filter import pixel_bands
 from .pipeline import Renderer, timed
 
 IRRADIANCE = ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv", "E_dir_v", "E_ind_v", "L_glossy")
@@ -73,11 +72,8 @@ def evaluate_scene(scene, reference_spp: int = 4096, repeats: int = 5, progress=
     oidn = oidn_denoise(unfiltered, frame, scene)
 
     # Timings, warm, in this run: the filter stage alone and OIDN on the same image.
-    cam = scene.capture.cam_to_world[:3, 3]
-
     def run_filter():
-        bands = pixel_bands(frame.buffers, renderer.env_band, cam, renderer.filter.settings)
-        renderer.filter(frame.buffers, bands)
+        renderer.filter_buffers(frame.buffers)
 
     filter_times, oidn_times = [], []
     run_filter()

@@ -72,6 +72,11 @@ class Renderer:
         n = self.realmap.normal_cam @ self.scene.capture.cam_to_world[:3, :3].T
         return n.astype(np.float32)
 
+    def filter_buffers(self, buffers: dict) -> tuple[dict, dict]:
+        """Bandwidth + filter stage: (filtered irradiance buffers, band / sigma AOVs)."""
+        bands = pixel_bands(buffers, self.env_band, self.scene.capture.cam_to_world[:3, 3], self.filter.settings)
+        return self.filter(buffers, bands)
+
     def render(self, seed: int | None = None, filtered: bool = True, aa: int | None = None,
                secondary: int | None = None) -> Frame:
         settings: TraceSettings = replace(self.scene.trace, **{k: v for k, v in
@@ -83,8 +88,7 @@ class Renderer:
         with timed(timings, "filter"):
             fbuf = dict(buffers)
             if filtered:
-                bands = pixel_bands(buffers, self.env_band, self.scene.capture.cam_to_world[:3, 3], self.filter.settings)
-                smoothed, aovs = self.filter(buffers, bands)
+                smoothed, aovs = self.filter_buffers(buffers)
                 fbuf.update(smoothed)
         with timed(timings, "composite"):
             out = composite(fbuf, self.scene.capture.color, self.exposure)
