@@ -6,14 +6,18 @@ From one frame (paper: KinectFusion; here the single-frame path):
 2. edge-preserving smoothing: a bilateral filter on z-depth whose range sigma follows the
    Kinect's depth noise, sigma_z(z) = 2 mm + 6 mm * z^2 (z in metres), so depth steps
    between objects (centimetres and more) survive while sensor noise is averaged out;
-3. normals from the smoothed depth: cross product of the one-sided differences of the
-   back-projected points, on each axis the side with the smaller depth change (so normals
-   do not straddle depth edges), oriented towards the camera.
+3. normals from the smoothed depth: cross product of central differences over +-3 pixels
+   of the back-projected points (one-sided where one side crosses a depth edge), oriented
+   towards the camera (``normals_from_points``).
 
 Screen-space marching (``march``): the ray is stepped in world space at distances
-``t_k = t_start * growth^k`` (defaults 1 cm, x1.35, 24 steps: up to ~13 m, each step 35 %
-of the distance travelled; 24 steps cost half of 40 at x1.2 and lose ~8 % of the hits, the
-thin features that the coarser steps jump over in the image); at each step the point is projected into the depth map (nearest pixel). A hit is
+``t_k = t_start * growth^k`` (defaults 3 cm, x1.35, 20 steps: up to ~12 m, each step 35 %
+of the distance travelled; 24 steps at x1.35 cost half of 40 at x1.2 and lost ~8 % of the
+hits, the thin features that coarser steps jump over in the image). The march starts at
+3 cm: from 1 cm, depth-sensor noise made a quarter of the desk's shadow rays hit the desk
+itself within the first steps; a real occluder nearer than 3 cm is still caught by the
+thickness test when the first point lands behind it. At each step the point is projected
+into the depth map (nearest pixel). A hit is
 a point behind the real surface by less than ``thickness + |dz of the step|`` (the surface
 is assumed ``thickness`` deep, and a step that crosses the surface is caught whatever its
 length); the hit distance is refined linearly between the last point in front and the first
