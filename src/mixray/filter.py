@@ -7,15 +7,17 @@ Per pixel and per irradiance buffer, the band of the irradiance along the surfac
   demo's brown_photostudio_06, 3 for kloofendal_overcast, 17 for studio_small_08, 59 for
   quarry_01's sun (unweighted: 60, 21, 56, 64);
 * kappa: the curvature of the visible surface from the normal buffer (rad / m);
-* lambda = 1 / z, z the buffer's minimum ray hit distance (cos^2 theta_occ <= 1 taken as
-  1, the conservative side); unoccluded pixels have lambda = 0;
+* lambda = max over the pixel's rays that hit of cos^2(theta) / z (the tracer's
+  ``lambda_*_max`` buffers; using 1 / z_min, i.e. cos^2 = 1, measured 3 % worse on the
+  demo); unoccluded pixels have lambda = 0;
 * Bf = 2 (clamped cosine), Brho(n) for glossy virtual pixels (flatland.brho_phong).
 The sign of kappa relative to the occluder is unknown per pixel, so |kappa - lambda| is
 bounded by |kappa| + lambda:
 
     direct   Omega = (|kappa| + lambda) Be + lambda Bf      (unoccluded: |kappa| min(Be, Bf))
     indirect Omega = (|kappa| + lambda) Bf + lambda Bf        (the bounce surfaces' radiance,
-             seen through the cosine, is bounded by the cosine's band; lambda = 1 / z_ind)
+             seen through the cosine, is bounded by the cosine's band; lambda of the
+             indirect rays)
     glossy   Omega = (|kappa| + lambda) Be + (|kappa| + lambda + 1 / d_cam) Brho + lambda Bf
 
 Each real pair (E_dir_r, E_dir_rv) and (E_ind_r, E_ind_rv) is filtered with the higher of
@@ -42,15 +44,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# buffer -> (band model, distance buffer, surface kind)
+# buffer -> (band model, occluder-slope buffer, surface kind)
 BUFFER_BANDS = {
-    "E_dir_r": ("direct", "dist_dir_r_min", "real"),
-    "E_dir_rv": ("direct", "dist_dir_min", "real"),
-    "E_ind_r": ("indirect", "dist_ind_r_min", "real"),
-    "E_ind_rv": ("indirect", "dist_ind_min", "real"),
-    "E_dir_v": ("direct", "dist_dir_min", "virtual"),
-    "E_ind_v": ("indirect", "dist_ind_min", "virtual"),
-    "L_glossy": ("glossy", "dist_dir_min", "virtual"),
+    "E_dir_r": ("direct", "lambda_dir_r_max", "real"),
+    "E_dir_rv": ("direct", "lambda_dir_max", "real"),
+    "E_ind_r": ("indirect", "lambda_ind_r_max", "real"),
+    "E_ind_rv": ("indirect", "lambda_ind_max", "real"),
+    "E_dir_v": ("direct", "lambda_dir_max", "virtual"),
+    "E_ind_v": ("indirect", "lambda_ind_max", "virtual"),
+    "L_glossy": ("glossy", "lambda_dir_max", "virtual"),
 }
 
 
@@ -154,17 +156,18 @@ def curvature(position: np.ndarray, normal: np.ndarray, kind_real: np.ndarray) -
 LAMBDA_SMOOTHING_PX = 5
 
 
-def occluder_slope(min_dist_m: np.ndarray) -> np.ndarray:
-    """lambda = 1 / z (1 / m) from a minimum hit distance buffer (+inf: no hit, lambda = 0).
+def occluder_slope(lambda_max: np.ndarray) -> np.ndarray:
+    """lambda (1 / m) per pixel from a buffer of max over rays of cos^2(theta) / z (the
+    flatland cos^2(theta_occ) / z of each ray that hit; 0 where none did).
 
-    A pixel's minimum over 16 rays is a noisy statistic (one grazing ray that meets a bump
-    of the depth map sets it), so lambda is averaged over 5 x 5 pixels (a median would be
-    more robust but costs ~0.1 s per buffer at 640 x 480 on 2 cores).
+    A pixel's maximum over 16 rays is a noisy statistic (one grazing ray that meets a bump
+    of the depth map sets it), so lambda is averaged over 5 x 5 pixels (a median was
+    measured no better, 0.00648 vs 0.00665 composite RMSE on the demo, and costs ~0.1 s per
+    buffer at 640 x 480 on 2 cores).
     """
     from scipy.ndimage import uniform_filter
 
-    lam = np.where(np.isfinite(min_dist_m), 1.0 / np.maximum(min_dist_m, 1e-3), 0.0).astype(np.float32)
-    return uniform_filter(lam, LAMBDA_SMOOTHING_PX, mode="nearest")
+    return uniform_filter(np.asarray(lambda_max, np.float32), LAMBDA_SMOOTHING_PX, mode="nearest")
 
 
 def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: FilterSettings) -> dict[str, np.ndarray]:

@@ -182,6 +182,8 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
         e_dir_rv=dr.select(unoccluded_rv, e_sample, zero),
         dist_dir=dr.select(lit, dr.minimum(hit_dist_v, hit_dist_r), dr.inf),
         dist_dir_r=dr.select(lit, hit_dist_r, dr.inf),
+        lambda_dir=occluder_slope(cos_env, dr.minimum(hit_dist_v, hit_dist_r), lit),
+        lambda_dir_r=occluder_slope(cos_env, hit_dist_r, lit),
     )
 
     # --- Indirect illumination (lines 26-40)
@@ -198,12 +200,23 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
     out["e_ind_r"] = dr.select(is_real & hit_r, l_ind_r * weight, zero)
     out["dist_ind"] = dr.select(valid, dr.minimum(hit_dist_v, hit_dist_r), dr.inf)
     out["dist_ind_r"] = dr.select(valid, hit_dist_r, dr.inf)
+    out["lambda_ind"] = occluder_slope(cos_i, dr.minimum(hit_dist_v, hit_dist_r), valid)
+    out["lambda_ind_r"] = occluder_slope(cos_i, hit_dist_r, valid)
     if glossy_scene:  # Phong-lobe radiance, direct + indirect
         lobe_env, _ = phong_lobe(wo, n, d_env, p["exponent"])
         lobe_i, _ = phong_lobe(wo, n, wi, p["exponent"])
         out["glossy"] = dr.select(p["glossy"], phong_specular(p["k_s"], p["exponent"], 1.0) * (
             dr.select(unoccluded_rv, lobe_env, 0.0) * e_sample + lobe_i * l_ind_rv * weight), zero)
     return out
+
+
+def occluder_slope(cos_theta, hit_dist, active):
+    """lambda = cos^2(theta) / z of a ray that hit at distance z (1 / m; 0 for no hit): how
+    fast the hit's direction sweeps past a point moving along the surface (flatland's
+    cos^2(theta_occ) / z, docs/fourier.md)."""
+    import drjit as dr
+
+    return dr.select(active & dr.isfinite(hit_dist), cos_theta * cos_theta / dr.maximum(hit_dist, 1e-3), 0.0)
 
 
 def trace_optix_iray(ray, active, realmap, virtual, env_sample):
