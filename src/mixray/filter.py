@@ -9,7 +9,7 @@ Per pixel and per irradiance buffer, the band of the irradiance along the surfac
 * kappa: the curvature of the visible surface from the normal buffer (rad / m);
 * lambda = max over the pixel's rays that hit of cos^2(theta) / z (the tracer's
   ``lambda_*_max`` buffers; using 1 / z_min, i.e. cos^2 = 1, measured 3 % worse on the
-  demo); unoccluded pixels have lambda = 0;
+  demo), 1 / z_min for the glossy buffer; unoccluded pixels have lambda = 0;
 * Bf = 2 (clamped cosine), Brho(n) for glossy virtual pixels (flatland.brho_phong).
 The sign of kappa relative to the occluder is unknown per pixel, so |kappa - lambda| is
 bounded by |kappa| + lambda:
@@ -52,7 +52,7 @@ BUFFER_BANDS = {
     "E_ind_rv": ("indirect", "lambda_ind_max", "real"),
     "E_dir_v": ("direct", "lambda_dir_max", "virtual"),
     "E_ind_v": ("indirect", "lambda_ind_max", "virtual"),
-    "L_glossy": ("glossy", "lambda_dir_max", "virtual"),
+    "L_glossy": ("glossy", "dist_dir_min", "virtual"),
 }
 
 
@@ -170,6 +170,18 @@ def occluder_slope(lambda_max: np.ndarray) -> np.ndarray:
     return uniform_filter(np.asarray(lambda_max, np.float32), LAMBDA_SMOOTHING_PX, mode="nearest")
 
 
+def _slope_buffer(buffers: dict, name: str) -> np.ndarray:
+    """A lambda_*_max buffer as is; a minimum-distance buffer as 1 / z (cos^2 taken as 1).
+
+    The glossy lobe gathers light around the mirror direction, not the normal, so the
+    normal's cos^2 would understate its occluders: it keeps the conservative 1 / z_min
+    (with cos^2 the glossy scene's RMSE rose from 0.0104 to 0.0115)."""
+    b = buffers[name]
+    if name.startswith("dist_"):
+        return np.where(np.isfinite(b), 1.0 / np.maximum(b, 1e-3), 0.0).astype(np.float32)
+    return b
+
+
 def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: FilterSettings) -> dict[str, np.ndarray]:
     """Omega (rad / m) per pixel for every filtered buffer."""
     from .flatland import brho_phong
@@ -183,7 +195,7 @@ def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: Filt
     for n in np.unique(exps[exps > 0]):
         brho[exps == n] = brho_phong(float(n))
     bands = {}
-    slopes = {d: occluder_slope(buffers[d]) for d in {v[1] for v in BUFFER_BANDS.values()}}
+    slopes = {d: occluder_slope(_slope_buffer(buffers, d)) for d in {v[1] for v in BUFFER_BANDS.values()}}
     for name, (model, dist, _) in BUFFER_BANDS.items():
         lam = slopes[dist]
         if model == "direct":
