@@ -225,10 +225,13 @@ class AxisAlignedFilter:
         self.camera_pos = np.asarray(camera_pos, np.float64)
         self.settings = settings or FilterSettings()
 
-    def sigmas_px(self, bands: dict, buffers: dict) -> dict[str, np.ndarray]:
+    def metres_per_px(self, buffers: dict) -> np.ndarray:
+        """Footprint of a pixel at the visible surface (metres), for a fronto-parallel view."""
+        return _norm3(buffers["position"] - self.camera_pos) / (0.5 * (self.intr.fx + self.intr.fy))
+
+    def sigmas_px(self, bands: dict, metres_per_px: np.ndarray) -> dict[str, np.ndarray]:
         """Gaussian sigma in pixels per buffer: sigma_world / (metres per pixel there)."""
         s = self.settings
-        metres_per_px = _norm3(buffers["position"] - self.camera_pos) / (0.5 * (self.intr.fx + self.intr.fy))
         cap = s.max_radius_px / s.radius_in_sigmas
         return {k: np.minimum(s.width_factor / np.maximum(b, 1e-6) / np.maximum(metres_per_px, 1e-6), cap).astype(np.float32)
                 for k, b in bands.items()}
@@ -240,8 +243,8 @@ class AxisAlignedFilter:
 
         s = self.settings
         h, w = buffers["M"].shape
-        sig_px = self.sigmas_px(bands, buffers)
-        metres_per_px = _norm3(buffers["position"] - self.camera_pos) / (0.5 * (self.intr.fx + self.intr.fy))
+        metres_per_px = self.metres_per_px(buffers)
+        sig_px = self.sigmas_px(bands, metres_per_px)
         flat = lambda a: mi.Float(np.ascontiguousarray(a, np.float32).ravel())  # noqa: E731
         pos = mi.Point3f(*(flat(buffers["position"][..., i]) for i in range(3)))
         nrm = mi.Vector3f(*(flat(buffers["normal"][..., i]) for i in range(3)))
