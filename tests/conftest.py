@@ -41,9 +41,3 @@ def camera_point(capture, u: float, v: float):
     pts = backproject(capture.depth_m, capture.intrinsics)
     p_cam = pts[int(v), int(u)]
     return capture.cam_to_world[:3, :3] @ p_cam + capture.cam_to_world[:3, 3]
-
-
-def table_numpy(table):
-    dirs = np.stack([np.asarray(table.direction[i]) for i in range(3)], -1)
-    rad = np.stack([np.asarray(table.radiance[i]) for i in range(3)], -1)
-    return dirs, rad, np.asarray(table.pdf)

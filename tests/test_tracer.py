@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import FLOOR_Y, camera_point, pitched_pose, table_numpy
+from conftest import FLOOR_Y, camera_point, pitched_pose
 
 from mixray import Renderer
 from mixray.capture import Intrinsics
@@ -43,7 +43,7 @@ def mean_and_tolerance(values):
 
 def table_cosine_terms(table, normal):
     """X_k = L_k max(0, n.d_k) / pdf_k (luminance-free: radiance is grey here)."""
-    dirs, rad, pdf = table_numpy(table)
+    dirs, rad, pdf = table.to_numpy()
     return dirs, rad[:, 0] * np.maximum(dirs @ np.asarray(normal, float), 0) / pdf
 
 

@@ -59,8 +59,8 @@ def estimate_exposure(l_cam: np.ndarray, normal_world: np.ndarray, table, stride
 
     n = normal_world[::stride, ::stride].reshape(-1, 3)
     lum_cam = (l_cam[::stride, ::stride].reshape(-1, 3) @ LUMINANCE)
-    dirs = np.stack([np.asarray(table.direction[i]) for i in range(3)], -1)
-    weight = (np.stack([np.asarray(table.radiance[i]) for i in range(3)], -1) @ LUMINANCE) / np.asarray(table.pdf)
+    dirs, radiance, pdf = table.to_numpy()
+    weight = (radiance @ LUMINANCE) / pdf
     e_n = np.maximum(n @ dirs.T, 0.0) @ weight / table.size
     ok = (e_n > 1e-8 * max(e_n.max(), 1e-30)) & (lum_cam > 0)
     if not ok.any():

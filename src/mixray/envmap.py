@@ -181,6 +181,13 @@ class EnvTable:
     pdf: object  # mi.Float, 1/sr
     size: int
 
+    def to_numpy(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(directions N x 3, radiance N x 3, pdf N) as NumPy arrays."""
+        def cols(v):
+            return np.stack([np.asarray(v[i], np.float64) for i in range(3)], -1)
+
+        return cols(self.direction), cols(self.radiance), np.asarray(self.pdf, np.float64)
+
     def draw(self, rng):
         """get_importance_sample: a table entry picked uniformly (1 number of ``rng``)."""
         import drjit as dr
