@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Idempotent set-up on a fresh Debian/Ubuntu machine: libLLVM >= 16 for Dr.Jit's CPU
-# backend (Debian: libllvm19; LLVM 15 aborts with "Cannot select: fminimum"), then a
-# virtual environment with mixray and its dependencies.
+# backend (Debian: libllvm19; LLVM 15 aborts with "Cannot select: fminimum") and
+# libusb-1.0 (Open3D will not import without it), then a virtual environment with mixray
+# and its dependencies.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
@@ -16,11 +17,17 @@ have_llvm() {
   return 1
 }
 
-if ! have_llvm; then
-  echo "setup: no libLLVM >= 16 found; installing Debian's libllvm19" >&2
+have_libusb() { ldconfig -p 2>/dev/null | grep -q "libusb-1.0.so"; }
+
+# Debian packages: libLLVM >= 16 for Dr.Jit, libusb-1.0 for importing Open3D.
+missing=()
+have_llvm || missing+=(libllvm19)
+have_libusb || missing+=(libusb-1.0-0)
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "setup: installing Debian packages: ${missing[*]}" >&2
   SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO=sudo
   $SUDO apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq libllvm19
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}"
 fi
 
 if [ ! -x "$VENV/bin/python" ]; then

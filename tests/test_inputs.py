@@ -151,8 +151,44 @@ def test_render_writes_every_output(tmp_path):
     assert np.allclose(layers["virtual.A"], 1 - buffers["M"])
 
 
-@pytest.mark.parametrize("command", ["render", "demo", "bench", "flatland", "eval-filter"])
+@pytest.mark.parametrize("command", ["render", "render-seq", "demo", "bench", "flatland", "eval-filter"])
 def test_every_command_has_help_with_example(command):
     result = CliRunner().invoke(app, [command, "--help"])
     assert result.exit_code == 0
     assert "Example: mixray" in result.output
+
+
+def test_sequence_and_capture_are_exclusive(tmp_path):
+    path = write_scene(tmp_path, extra='[sequence]\npath = "."\n')
+    assert "exactly one" in expect_error(path, "scene.toml", "capture").message
+
+
+def _sequence_scene(tmp_path, fields: str):
+    (tmp_path / "fr1").symlink_to(os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "examples", "tum_fr1_360")))
+    write_exr(str(tmp_path / "env.exr"), {"": np.ones((8, 16, 3), np.float32)})
+    path = tmp_path / "seq.toml"
+    path.write_text(f'[sequence]\npath = "fr1"\n{fields}\n[envmap]\npath = "env.exr"\n')
+    return path
+
+
+@pytest.mark.parametrize("fields, field, words", [
+    ('frames = "3:1"', "sequence.frames", "selects no frame"),
+    ('frames = "a:b"', "sequence.frames", "integers"),
+    ('intrinsics = "freiburg9"', "sequence.intrinsics", "unknown preset"),
+    ('fusion = "yes"', "sequence.fusion", "true or false"),
+])
+def test_bad_sequence_fields(tmp_path, fields, field, words):
+    assert words in expect_error(_sequence_scene(tmp_path, fields), "seq.toml", field).message
+
+
+def test_sequence_selects_frames_and_orients_the_map_by_up(tmp_path):
+    path = _sequence_scene(tmp_path, 'frames = "1:4"')
+    text = path.read_text().replace('path = "env.exr"', 'path = "env.exr"\nup = [0, 0, 2]\nyaw = 30')
+    path.write_text(text)
+    scene = mixray.load_scene(path)
+    assert scene.sequence.numbers == [1, 2, 3]
+    assert scene.capture.color_path == scene.sequence.frames[0].color_path
+    assert np.allclose(scene.environment.env_to_world @ [0, -1, 0], [0, 0, 1])  # zenith on up
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("yaw = 30", "rotation = [0, 0, 0]"))
+    assert "not both" in expect_error(bad, "bad.toml", "envmap.up").message

@@ -71,3 +71,99 @@ def test_bad_inputs_name_file_and_line(tmp_path):
     traj = read_trajectory(os.path.join(FR1, "groundtruth.txt"))
     with pytest.raises(mixray.InputError, match="outside the trajectory"):
         traj.pose(float(traj.times[-1]) + 10)
+
+
+def _corners(gray, depth_m, count_percentile=97.0, spacing=15, margin=30):
+    """Harris corners on smooth depth (no depth edge within 3 px), away from the border."""
+    from scipy import ndimage
+
+    gx, gy = ndimage.sobel(gray, 1), ndimage.sobel(gray, 0)
+    sxx, syy, sxy = (ndimage.gaussian_filter(a, 2) for a in (gx * gx, gy * gy, gx * gy))
+    response = sxx * syy - sxy**2 - 0.05 * (sxx + syy) ** 2
+    smooth = (ndimage.minimum_filter(depth_m, 7) > 0) & (ndimage.maximum_filter(depth_m, 7) - ndimage.minimum_filter(depth_m, 7) < 0.02)
+    peaks = (response == ndimage.maximum_filter(response, spacing)) & (response > np.percentile(response, count_percentile))
+    rc = np.argwhere(peaks & smooth)
+    h, w = gray.shape
+    return rc[(rc[:, 0] > margin) & (rc[:, 0] < h - margin) & (rc[:, 1] > margin) & (rc[:, 1] < w - margin)]
+
+
+def _reprojection_errors(gray, depth, poses, intr, a, b, patch=7, search=5):
+    """Pixel distance between where frame a's corners project into frame b (depth + poses)
+    and where their 15 x 15 patch matches best (NCC > 0.9, sub-pixel parabola fit)."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    to_b = np.linalg.inv(poses[b]) @ poses[a]
+    errors = []
+    for v, u in _corners(gray[a], depth[a]):
+        z = depth[a][v, u]
+        q = to_b @ np.array([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z, 1.0])
+        up, vp = intr.fx * q[0] / q[2] + intr.cx, intr.fy * q[1] / q[2] + intr.cy
+        ui, vi = int(round(up)), int(round(vp))
+        r = patch + search
+        if not (r <= ui < gray[b].shape[1] - r and r <= vi < gray[b].shape[0] - r):
+            continue
+        tpl = gray[a][v - patch:v + patch + 1, u - patch:u + patch + 1]
+        win = sliding_window_view(gray[b][vi - r:vi + r + 1, ui - r:ui + r + 1], tpl.shape)
+        t0 = tpl - tpl.mean()
+        w0 = win - win.mean(axis=(2, 3), keepdims=True)
+        ncc = (w0 * t0).sum(axis=(2, 3)) / np.sqrt((w0**2).sum(axis=(2, 3)) * (t0**2).sum() + 1e-9)
+        iy, ix = np.unravel_index(np.argmax(ncc), ncc.shape)
+        if ncc[iy, ix] < 0.9 or iy in (0, 2 * search) or ix in (0, 2 * search):
+            continue
+        sub = lambda m, c, p: 0.5 * (m - p) / (m - 2 * c + p)  # noqa: E731
+        du = ix - search + sub(ncc[iy, ix - 1], ncc[iy, ix], ncc[iy, ix + 1])
+        dv = iy - search + sub(ncc[iy - 1, ix], ncc[iy, ix], ncc[iy + 1, ix])
+        errors.append(np.hypot(ui + du - up, vi + dv - vp))
+    return np.array(errors)
+
+
+def test_static_points_reproject_across_frames_within_a_pixel():
+    """Pose convention (camera-to-world, TUM quaternion order, interpolation to the colour
+    timestamps): a corner of frame k, back-projected with its depth and moved by the ground
+    truth poses into frame k + 1, lands where its image patch is found there. Pooled over the
+    four pairs the median error is under 1 px (measured 0.8; per pair 1.0, 0.6, 0.7, 2.3 px:
+    the last pair is the most motion-blurred). Inverted poses (world-to-camera) find almost
+    no match."""
+    import imageio.v3 as iio
+
+    from mixray.sequence import TUM_INTRINSICS
+
+    frames = load_tum_sequence(FR1)
+    gray = [iio.imread(f.color_path).astype(np.float32).mean(-1) for f in frames]
+    depth = [iio.imread(f.depth_path) / 5000.0 for f in frames]
+    poses = [f.cam_to_world for f in frames]
+    intr = TUM_INTRINSICS["freiburg1"]
+    pairs = [_reprojection_errors(gray, depth, poses, intr, k, k + 1) for k in range(4)]
+    assert all(len(e) >= 30 for e in pairs), [len(e) for e in pairs]
+    assert np.median(np.concatenate(pairs)) < 1.0, [float(np.median(e)) for e in pairs]
+    inverted = [np.linalg.inv(p) for p in poses]
+    assert len(_reprojection_errors(gray, depth, inverted, intr, 0, 1)) < 0.2 * len(pairs[0])
+
+
+def test_fusion_fills_holes_and_smooths_normals_on_the_bundled_frames():
+    """TSDF fusion of the five frames, ray-cast at each pose: the map is hole-free (fused
+    surface, else the single-frame map), the fused depth agrees with the raw depth where both
+    exist (median within one 2 cm voxel), it covers raw holes that other frames saw
+    (measured 22-55 % of them; the mesh misses 11-20 % of the image, mostly far floor and
+    thin objects, where the single-frame map stays), and its normals are smoother than the
+    single-frame map's (window-consistency angle, fusion.normal_noise_deg: measured 0.8-0.9
+    against 4.1-4.5 degrees)."""
+    from mixray.capture import Capture, load_color, load_depth
+    from mixray.fusion import FusedMap
+    from mixray.sequence import TUM_INTRINSICS
+
+    frames = load_tum_sequence(FR1)
+    captures = [Capture(load_color(f.color_path), load_depth(f.depth_path, 5000.0), TUM_INTRINSICS["freiburg1"],
+                        f.cam_to_world) for f in frames]
+    fused = FusedMap()
+    for c in captures:
+        fused.integrate(c)
+    for c in captures:
+        surface, stats = fused.surface(c)
+        assert stats["final_hole_fraction"] == 0.0 and np.all(surface.depth_m > 0)
+        assert np.allclose(np.linalg.norm(surface.normal_cam, axis=-1), 1.0, atol=1e-4)
+        assert stats["raw_holes_filled_by_fusion"] > 0.1, stats
+        depth, _ = fused.raycast(c)
+        both = (depth > 0) & (c.depth_m > 0)
+        assert np.median(np.abs(depth[both] - c.depth_m[both])) < fused.settings.voxel_size_m
+        assert stats["normal_noise_deg_fused"] < stats["normal_noise_deg_single_frame"], stats

@@ -53,7 +53,12 @@ def run_scene(scene_path: Path, out: Path, seed: Optional[int], filtered: bool, 
         t_load = time.perf_counter() - t0
         bar.update(1)
         bar.set_description(steps[1])
-        renderer = mixray.Renderer(scene)
+        surface = None
+        if scene.sequence is not None and scene.sequence.fusion is not None:
+            from .render_seq import frame_surface, fuse
+
+            _, surface, _ = frame_surface(scene, 0, fuse(scene)[0])  # the sequence's first frame, fused
+        renderer = mixray.Renderer(scene, surface=surface)
         bar.update(1)
         bar.set_description(steps[2])
         frame = renderer.render(seed=seed, filtered=filtered)
@@ -89,6 +94,40 @@ def render(
     Example: mixray render examples/desk/scene.toml --out out/desk --seed 1
     """
     run_scene(scene, out, seed, not no_filter, device)
+
+
+@app.command("render-seq")
+def render_seq(
+    scene: Path = typer.Argument(..., help="Scene file (TOML) with a [sequence] table."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder (frames/, sequence.mp4, sequence_report.json)."),
+    frames: Optional[str] = typer.Option(None, help="'A:B' (B exclusive) within the scene's frames; default all."),
+    workers: int = typer.Option(2, min=0, help="Local Ray workers, one frame each at a time; 0 renders in this process."),
+    ray_address: Optional[str] = typer.Option(None, help="Address of an existing Ray cluster (e.g. ray://host:10001)."),
+    fps: float = typer.Option(15.0, min=0.1, help="Frame rate of sequence.mp4 (the bundled frames are every 2nd of 30 Hz)."),
+    device: str = typer.Option("cpu", help=DEVICE_HELP),
+):
+    """Render a sequence, one Ray task per frame, fused real-world map, into frames and an mp4.
+
+    Finished frames are skipped when run again; a frame that fails is reported with its
+    cause and the others go on (exit code 1 if any failed).
+
+    Example: mixray render-seq examples/tum_fr1_360/scene.toml --frames 0:5 --out out/fr1_360 --workers 2
+    """
+    from . import backend
+    from .errors import InputError
+    from .render_seq import render_sequence
+
+    try:
+        report = render_sequence(str(scene), str(out), frames, workers, ray_address, device, fps)
+    except (backend.BackendError, InputError) as exc:
+        _fail(str(exc))
+    for r in report["per_frame"]:
+        if r["status"] == "failed":
+            typer.secho(f"frame {r['number']} failed: {r['error']}", fg=typer.colors.RED, err=True)
+    typer.echo(f"{len(report['frames']) - len(report['failed'])}/{len(report['frames'])} frames in {out}/frames, "
+               f"video {report['video']}, median frame {report['frame_s_median'] or 0:.2f} s, wall {report['wall_s']:.1f} s")
+    if report["failed"]:
+        raise typer.Exit(1)
 
 
 @app.command()

@@ -41,6 +41,25 @@ def euler_xyz_matrix(degrees) -> np.ndarray:
     return rz @ ry @ rx
 
 
+def up_yaw_matrix(up, yaw_degrees: float = 0.0) -> np.ndarray:
+    """3x3 env-to-world rotation that puts the map's zenith (-y in the environment frame) on
+    the world direction ``up`` (need not be unit length), after turning the map by
+    ``yaw_degrees`` about its own up axis, right-handed (the image centre, env +z, turns
+    towards env -x).
+    For worlds that are not y-down, such as TUM's motion-capture frame (z up)."""
+    b = np.asarray(up, dtype=np.float64)
+    b = b / np.linalg.norm(b)
+    a = np.array([0.0, -1.0, 0.0])
+    yaw = euler_xyz_matrix((0.0, -yaw_degrees, 0.0))  # about -y (up), right-handed
+    axis, cos = np.cross(a, b), float(np.dot(a, b))
+    if np.linalg.norm(axis) < 1e-9:  # parallel or opposite: any perpendicular axis
+        align = np.eye(3) if cos > 0 else np.diag([1.0, -1.0, -1.0])
+    else:
+        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        align = np.eye(3) + k + k @ k / (1.0 + cos)  # Rodrigues, rotating a onto b
+    return align @ yaw
+
+
 @dataclass
 class Environment:
     radiance: np.ndarray  # H x W x 3 float32, env radiance units (scale applied)
@@ -66,14 +85,17 @@ def validate_radiance(radiance: np.ndarray, path=None, fld="envmap.path") -> Non
 
 
 def make_environment(radiance: np.ndarray, rotation=(0, 0, 0), scale: float = 1.0, path=None) -> Environment:
-    """Environment from a lat-long radiance array (validated), oriented and scaled."""
+    """Environment from a lat-long radiance array (validated), oriented and scaled;
+    ``rotation``: XYZ Euler degrees or a 3x3 env-to-world matrix."""
     radiance = np.asarray(radiance, dtype=np.float32)
     if radiance.ndim == 3 and radiance.shape[2] > 3:
         radiance = radiance[..., :3]
     validate_radiance(radiance, path)
     if not (np.isfinite(scale) and scale > 0):
         raise InputError(path, "envmap.scale", f"scale must be a positive number, got {scale}")
-    return Environment(radiance * np.float32(scale), euler_xyz_matrix(rotation), path)
+    rotation = np.asarray(rotation, dtype=np.float64)
+    env_to_world = rotation if rotation.shape == (3, 3) else euler_xyz_matrix(rotation)
+    return Environment(radiance * np.float32(scale), env_to_world, path)
 
 
 def load_environment(path: str, rotation=(0, 0, 0), scale: float = 1.0) -> Environment:

@@ -13,7 +13,7 @@ import numpy as np
 from .composite import composite, estimate_exposure
 from .envmap import EnvSampler
 from .filter import AxisAlignedFilter, FilterSettings, environment_band, pixel_bands
-from .realworld import RealWorldMap
+from .realworld import RealWorldMap, Surface
 from .scene import Scene
 from .tracer import TraceSettings, trace
 from .virtual import VirtualScene
@@ -44,14 +44,16 @@ def timed(timings: dict, name: str):
 
 
 class Renderer:
-    def __init__(self, scene: Scene, env_source: str = "table"):
+    def __init__(self, scene: Scene, env_source: str = "table", surface: Surface | None = None):
+        """``surface``: the real surface of the frame (a sequence's fused map); by default
+        the single-frame map of ``scene.capture``."""
         from . import backend
 
         backend.ensure_variant()
         self.scene = scene
         self.setup_timings: dict[str, float] = {}
         with timed(self.setup_timings, "real_world_map"):
-            self.realmap = RealWorldMap(scene.capture, scene.march)
+            self.realmap = RealWorldMap(scene.capture, scene.march, surface)
         with timed(self.setup_timings, "environment_table"):
             self.sampler = EnvSampler(scene.environment)
             self.table = self.sampler.table(seed=scene.trace.seed)

@@ -1,7 +1,7 @@
 """Real-world map stage: per-pixel position, normal and depth of the real surface, and
 screen-space ray tracing against it.
 
-From one frame (paper: KinectFusion; here the single-frame path):
+From one frame (the single-frame path; sequences fuse their frames instead, see fusion.py):
 1. holes (depth 0) filled from the nearest measured pixel (Euclidean distance transform);
 2. edge-preserving smoothing: a bilateral filter on z-depth whose range sigma follows the
    Kinect's depth noise, sigma_z(z) = 2 mm + 6 mm * z^2 (z in metres), so depth steps
@@ -142,10 +142,27 @@ class MarchSettings:
     near_m: float = 0.05
 
 
-class RealWorldMap:
-    """The real-world map of one frame, on the Dr.Jit device."""
+@dataclass
+class Surface:
+    """The real surface seen through each pixel: hole-free z-depth (H x W, metres) and unit
+    normals (H x W x 3, camera frame, facing the camera)."""
 
-    def __init__(self, capture: Capture, march: MarchSettings | None = None):
+    depth_m: np.ndarray
+    normal_cam: np.ndarray
+    source: str = "single_frame"  # or "fusion"
+
+
+def single_frame_surface(depth_m: np.ndarray, intr) -> Surface:
+    """Steps 1-3 of the module docstring on one raw depth map."""
+    depth_filled = bilateral_depth(fill_holes(depth_m))
+    return Surface(depth_filled, normals_from_points(backproject(depth_filled, intr)))
+
+
+class RealWorldMap:
+    """The real-world map of one frame, on the Dr.Jit device. ``surface`` defaults to the
+    single-frame map of the capture's depth (a sequence passes its fused surface)."""
+
+    def __init__(self, capture: Capture, march: MarchSettings | None = None, surface: Surface | None = None):
         import drjit as dr
         import mitsuba as mi
 
@@ -155,8 +172,12 @@ class RealWorldMap:
         self.world_to_cam = np.linalg.inv(capture.cam_to_world)
         self.height, self.width = capture.shape
         self.settings = march or MarchSettings()
-        self.depth_filled_m = bilateral_depth(fill_holes(capture.depth_m))
-        self.normal_cam = normals_from_points(backproject(self.depth_filled_m, self.intr))
+        surface = surface or single_frame_surface(capture.depth_m, self.intr)
+        if surface.depth_m.shape != capture.shape:
+            raise ValueError(f"surface is {surface.depth_m.shape}, capture {capture.shape}")
+        self.surface = surface
+        self.depth_filled_m = surface.depth_m.astype(np.float32)
+        self.normal_cam = surface.normal_cam.astype(np.float32)
         self.z = mi.Float(self.depth_filled_m.ravel())
         self.z_far = mi.Float((self.depth_filled_m + pixel_depth_slack(self.depth_filled_m)).ravel())
         n = self.normal_cam.reshape(-1, 3)

@@ -14,16 +14,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .capture import Capture, Intrinsics, load_color, load_depth, pose_to_matrix
-from .envmap import Environment, load_environment
+from .envmap import Environment, load_environment, up_yaw_matrix
 from .errors import InputError
+from .fusion import FusionSettings
+from .sequence import TUM_INTRINSICS, SequenceFrame, load_sequence, parse_frame_range, read_camera_file
 from .realworld import MarchSettings
 from .tracer import TraceSettings
 from .virtual import Material, VirtualObject, load_shape, mesh_shape, object_transform
 
 SCHEMA = {
-    "": {"capture", "envmap", "object", "render"},
+    "": {"capture", "sequence", "envmap", "object", "render"},
     "capture": {"color", "depth", "depth_scale", "intrinsics", "pose", "exposure"},
-    "envmap": {"path", "rotation", "scale"},
+    "sequence": {"path", "frames", "intrinsics", "depth_scale", "exposure", "fusion", "voxel_size", "max_dt"},
+    "envmap": {"path", "rotation", "up", "yaw", "scale"},
     "object": {"mesh", "translate", "rotate", "scale", "material", "name"},
     "material": {"type", "albedo", "texture", "exponent", "specular"},
     "render": {"aa", "secondary", "seed", "ss_steps", "ss_growth", "ss_thickness", "ss_start"},
@@ -31,13 +34,36 @@ SCHEMA = {
 
 
 @dataclass
+class Sequence:
+    """The frames a scene file selects from an RGB-D sequence (see ``[sequence]``)."""
+
+    folder: str
+    frames: list[SequenceFrame]  # the selected range, in order
+    numbers: list[int]  # each frame's index in the whole sequence
+    intrinsics: Intrinsics
+    depth_scale: float  # depth image units per metre
+    exposure: float | None  # None: estimated once, on the first selected frame
+    fusion: FusionSettings | None  # None: single-frame maps
+
+    def capture(self, i: int) -> Capture:
+        """Load and validate frame ``i`` of the selection."""
+        f = self.frames[i]
+        capture = Capture(color=load_color(f.color_path), depth_m=load_depth(f.depth_path, self.depth_scale),
+                          intrinsics=self.intrinsics, cam_to_world=f.cam_to_world, exposure=self.exposure,
+                          color_path=f.color_path, depth_path=f.depth_path)
+        capture.validate(f.depth_path)
+        return capture
+
+
+@dataclass
 class Scene:
-    capture: Capture
+    capture: Capture  # a sequence's first selected frame
     environment: Environment
     objects: list[VirtualObject]
     trace: TraceSettings = field(default_factory=TraceSettings)
     march: MarchSettings = field(default_factory=MarchSettings)
     path: str | None = None
+    sequence: Sequence | None = None
 
 
 class _Fields:
@@ -107,11 +133,7 @@ def _capture(f: _Fields, base: str) -> Capture:
     intr = f.vector("intrinsics", 4)
     intrinsics = Intrinsics(*intr)
     intrinsics.validate(f.file, f.name("intrinsics"))
-    exposure = f.table.get("exposure", 1.0)
-    if exposure == "auto":
-        exposure = None
-    else:
-        exposure = f.number("exposure", positive=True)
+    exposure = _exposure(f)
     pose = np.eye(4)
     if f.has("pose"):
         try:
@@ -126,6 +148,59 @@ def _capture(f: _Fields, base: str) -> Capture:
     )
     capture.validate(f.file)
     return capture
+
+
+def _exposure(f: _Fields) -> float | None:
+    return None if f.table.get("exposure", 1.0) == "auto" else f.number("exposure", 1.0, positive=True)
+
+
+def _sequence(f: _Fields, base: str) -> Sequence:
+    if not f.has("path") or not isinstance(f.table["path"], str):
+        raise f.error("path", "missing: the sequence folder")
+    folder = os.path.normpath(os.path.join(base, f.table["path"]))
+    frames = load_sequence(folder, f.number("max_dt", 0.02, positive=True))
+    camera_file = os.path.join(folder, "camera.txt")
+    intrinsics, depth_scale = (read_camera_file(camera_file) if os.path.isfile(camera_file) else (None, None))
+    value = f.table.get("intrinsics")
+    if isinstance(value, str):
+        if value not in TUM_INTRINSICS:
+            raise f.error("intrinsics", f"unknown preset {value!r}; presets: {sorted(TUM_INTRINSICS)}")
+        intrinsics = TUM_INTRINSICS[value]
+    elif value is not None:
+        intrinsics = Intrinsics(*f.vector("intrinsics", 4))
+        intrinsics.validate(f.file, f.name("intrinsics"))
+    if intrinsics is None:
+        raise f.error("intrinsics", f"missing: give a preset {sorted(TUM_INTRINSICS)}, [fx, fy, cx, cy], "
+                      f"or put a camera.txt in {folder}")
+    depth_scale = f.number("depth_scale", depth_scale or 5000.0, positive=True)
+    numbers = list(parse_frame_range(f.table.get("frames", ":"), len(frames), f.file, f.name("frames")))
+    selected = [frames[i] for i in numbers]
+    if len(selected) > 1 and any(fr.cam_to_world is None for fr in selected):
+        raise f.error("path", f"{folder} has no poses (groundtruth.txt / poses.txt) for a multi-frame range")
+    for fr in selected:
+        if fr.cam_to_world is None:
+            fr.cam_to_world = np.eye(4)
+    fusion = f.table.get("fusion", True)
+    if not isinstance(fusion, bool):
+        raise f.error("fusion", f"expected true or false, got {fusion!r}")
+    d = FusionSettings()
+    settings = FusionSettings(voxel_size_m=f.number("voxel_size", d.voxel_size_m, positive=True)) if fusion else None
+    return Sequence(folder, selected, numbers, intrinsics, depth_scale, _exposure(f), settings)
+
+
+def _environment(f: _Fields, base: str) -> Environment:
+    if f.has("up") and f.has("rotation"):
+        raise f.error("up", "give either 'rotation' (Euler angles) or 'up' (+ 'yaw'), not both")
+    if f.has("yaw") and not f.has("up"):
+        raise f.error("yaw", "'yaw' turns the map about 'up': give 'up' too")
+    if f.has("up"):
+        up = f.vector("up", 3)
+        if np.linalg.norm(up) < 1e-9:
+            raise f.error("up", "must be a non-zero vector")
+        rotation = up_yaw_matrix(up, f.number("yaw", 0.0))
+    else:
+        rotation = f.vector("rotation", 3, (0, 0, 0))
+    return load_environment(f.path("path", base), rotation, f.number("scale", 1.0, positive=True))
 
 
 def _material(f: _Fields, base: str) -> Material:
@@ -178,13 +253,17 @@ def load_scene(path: str | os.PathLike) -> Scene:
         raise InputError(path, None, f"invalid TOML: {exc}") from exc
     base = os.path.dirname(os.path.abspath(path))
     _Fields(path, "", doc, "")  # unknown top-level keys
-    for required in ("capture", "envmap"):
-        if required not in doc:
-            raise InputError(path, required, "missing table")
-    capture = _capture(_Fields(path, "capture", doc["capture"], "capture"), base)
-    env_f = _Fields(path, "envmap", doc["envmap"], "envmap")
-    environment = load_environment(env_f.path("path", base), env_f.vector("rotation", 3, (0, 0, 0)),
-                                   env_f.number("scale", 1.0, positive=True))
+    if ("capture" in doc) == ("sequence" in doc):
+        raise InputError(path, "capture", "give exactly one of [capture] (one RGB-D image) or [sequence]")
+    if "envmap" not in doc:
+        raise InputError(path, "envmap", "missing table")
+    sequence = None
+    if "sequence" in doc:
+        sequence = _sequence(_Fields(path, "sequence", doc["sequence"], "sequence"), base)
+        capture = sequence.capture(0)
+    else:
+        capture = _capture(_Fields(path, "capture", doc["capture"], "capture"), base)
+    environment = _environment(_Fields(path, "envmap", doc["envmap"], "envmap"), base)
     objects_doc = doc.get("object", [])
     if not isinstance(objects_doc, list):
         raise InputError(path, "object", "use [[object]] tables")
@@ -200,4 +279,4 @@ def load_scene(path: str | os.PathLike) -> Scene:
                           thickness_m=r.number("ss_thickness", d.thickness_m, positive=True))
     if march.growth <= 1:
         raise r.error("ss_growth", f"must be > 1, got {march.growth}")
-    return Scene(capture, environment, objects, trace, march, path)
+    return Scene(capture, environment, objects, trace, march, path, sequence)

@@ -167,3 +167,80 @@ def load_tum_sequence(folder: str, max_difference: float = 0.02) -> list[Sequenc
             if not os.path.isfile(p):
                 raise InputError(p, None, "file not found (listed in the sequence)")
     return frames
+
+
+def read_camera_file(path: str) -> tuple[Intrinsics, float | None]:
+    """``camera.txt``: ``key value`` lines (``fx fy cx cy``, optional ``depth_scale``);
+    other keys (width, height, dist) are read past. Returns (intrinsics, depth_scale)."""
+    values = {}
+    for number, f in _rows(path, 2):
+        if f[0] in ("fx", "fy", "cx", "cy", "depth_scale"):
+            try:
+                values[f[0]] = float(f[1])
+            except ValueError as exc:
+                raise InputError(path, f"line {number}", f"{f[0]}: expected a number, got {f[1]!r}") from exc
+    missing = [k for k in ("fx", "fy", "cx", "cy") if k not in values]
+    if missing:
+        raise InputError(path, missing[0], "missing")
+    intr = Intrinsics(values["fx"], values["fy"], values["cx"], values["cy"])
+    intr.validate(path)
+    return intr, values.get("depth_scale")
+
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".exr", ".tif", ".tiff")
+
+
+def load_folder_sequence(folder: str) -> list[SequenceFrame]:
+    """A plain folder: ``color/`` and ``depth/`` with as many images, paired in sorted name
+    order, and optionally ``poses.txt`` (``tx ty tz qx qy qz qw`` camera-to-world per frame,
+    in the same order; TUM's quaternion order). Frame timestamps are the frame indices."""
+    from .capture import pose_to_matrix
+
+    lists = {}
+    for sub in ("color", "depth"):
+        d = os.path.join(folder, sub)
+        if not os.path.isdir(d):
+            raise InputError(d, None, "folder not found (a plain sequence has color/ and depth/)")
+        lists[sub] = sorted(os.path.join(d, n) for n in os.listdir(d) if n.lower().endswith(IMAGE_SUFFIXES))
+    if not lists["color"]:
+        raise InputError(os.path.join(folder, "color"), None, "no images")
+    if len(lists["color"]) != len(lists["depth"]):
+        raise InputError(os.path.join(folder, "depth"), None,
+                         f"{len(lists['depth'])} depth images for {len(lists['color'])} colour images")
+    frames = [SequenceFrame(float(i), c, d, float(i)) for i, (c, d) in enumerate(zip(lists["color"], lists["depth"]))]
+    poses = os.path.join(folder, "poses.txt")
+    if os.path.isfile(poses):
+        rows = _rows(poses, 7)
+        if len(rows) != len(frames):
+            raise InputError(poses, None, f"{len(rows)} poses for {len(frames)} frames")
+        for frame, (number, f) in zip(frames, rows):
+            try:
+                frame.cam_to_world = pose_to_matrix([float(x) for x in f[:7]])
+            except ValueError as exc:
+                raise InputError(poses, f"line {number}", str(exc)) from exc
+    return frames
+
+
+def load_sequence(folder: str, max_difference: float = 0.02) -> list[SequenceFrame]:
+    """TUM layout (associations.txt or rgb.txt + depth.txt) or a plain color/ + depth/ folder."""
+    if not os.path.isdir(folder):
+        raise InputError(folder, None, "sequence folder not found")
+    if any(os.path.isfile(os.path.join(folder, n)) for n in ("associations.txt", "rgb.txt")):
+        return load_tum_sequence(folder, max_difference)
+    return load_folder_sequence(folder)
+
+
+def parse_frame_range(text: str, count: int, file=None, fld="frames") -> range:
+    """``"A:B"`` (B exclusive; either may be omitted, negatives count from the end, as a
+    Python slice) into the frame indices it selects; at least one frame."""
+    parts = text.split(":") if isinstance(text, str) else []
+    if len(parts) != 2:
+        raise InputError(file, fld, f"expected 'A:B' (B exclusive), got {text!r}")
+    try:
+        bounds = [int(p) if p.strip() else None for p in parts]
+    except ValueError as exc:
+        raise InputError(file, fld, f"expected integers in 'A:B', got {text!r}") from exc
+    selected = range(count)[slice(*bounds)]
+    if len(selected) == 0:
+        raise InputError(file, fld, f"{text!r} selects no frame of {count}")
+    return selected

@@ -1,0 +1,163 @@
+"""Real-world map stage, sequences: TSDF fusion of RGB-D frames, ray-cast at each frame's pose.
+
+The paper reconstructs the real scene with KinectFusion; a single Kinect depth map has holes
+(18 % of a bundled fr1_360 frame) and disparity-quantised noise. Here the frames of a
+sequence are integrated into an Open3D tensor ``VoxelBlockGrid`` (CPU) at their world poses
+and the truncated signed distance is ray-cast back into each frame's camera: z-depth and
+the TSDF gradient as normal (Open3D returns it in the camera frame). Pixels the ray-cast misses (nothing observed along the ray in
+any frame) keep the single-frame map (realworld.single_frame_surface), so the map stays
+hole-free.
+
+Units: metres; poses camera-to-world (OpenCV camera: x right, y down, z forward).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .capture import Capture
+from .realworld import Surface, single_frame_surface
+
+
+@dataclass
+class FusionSettings:
+    # Measured on the bundled fr1_360 frames (5 frames, motion-blurred; frame 2): 2 cm voxels
+    # give normals of 0.8 degrees window noise (``normal_noise_deg``; single-frame map 4.2,
+    # 1 cm voxels 2.2, 5 mm 5.4) and cover 89 % of the image (1 cm: 92 %); detail below
+    # ~4 cm is lost.
+    voxel_size_m: float = 0.02
+    trunc_voxels: float = 4.0  # truncation band 8 cm: Kinect depth noise at 3 m is ~6 cm
+    depth_max_m: float = 4.0  # beyond, disparity noise exceeds the truncation band
+    depth_min_m: float = 0.1
+    # Voxels observed once count (Open3D's weight is the observation count; the extraction
+    # needs weight > threshold): with 1.0 the mesh covered 82 % of the image instead of 89 %.
+    weight_threshold: float = 0.5
+    block_resolution: int = 8  # voxels per block edge (16 cm blocks)
+    block_count: int = 40000  # initial hash-map capacity; it grows when full
+
+
+def _o3d():
+    import open3d as o3d
+    import open3d.core as o3c
+
+    return o3d, o3c
+
+
+def _intrinsic_tensor(intr):
+    _, o3c = _o3d()
+    k = np.array([[intr.fx, 0, intr.cx], [0, intr.fy, intr.cy], [0, 0, 1]], dtype=np.float64)
+    return o3c.Tensor(k)
+
+
+def _extrinsic_tensor(cam_to_world: np.ndarray):
+    _, o3c = _o3d()
+    return o3c.Tensor(np.ascontiguousarray(np.linalg.inv(cam_to_world), dtype=np.float64))
+
+
+class FusedMap:
+    """A TSDF volume (world frame) of every frame integrated so far."""
+
+    def __init__(self, settings: FusionSettings | None = None):
+        o3d, o3c = _o3d()
+        self.settings = s = settings or FusionSettings()
+        self.grid = o3d.t.geometry.VoxelBlockGrid(
+            attr_names=("tsdf", "weight"), attr_dtypes=(o3c.float32, o3c.float32), attr_channels=((1), (1)),
+            voxel_size=s.voxel_size_m, block_resolution=s.block_resolution, block_count=s.block_count,
+            device=o3c.Device("CPU:0"))
+        self.frames = 0
+        self._scene = None  # Mitsuba scene of the extracted surface, built on first ray-cast
+
+    def integrate(self, capture: Capture) -> None:
+        o3d, o3c = _o3d()
+        s = self.settings
+        depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(capture.depth_m, dtype=np.float32)))
+        k, ext = _intrinsic_tensor(capture.intrinsics), _extrinsic_tensor(capture.cam_to_world)
+        blocks = self.grid.compute_unique_block_coordinates(depth, k, ext, 1.0, s.depth_max_m, s.trunc_voxels)
+        self.grid.integrate(blocks, depth, k, ext, 1.0, s.depth_max_m, s.trunc_voxels)
+        self.frames += 1
+        self._scene = None
+
+    def mesh(self):
+        """The fused surface as a Mitsuba scene: marching cubes over voxels seen at least
+        ``weight_threshold`` times, with TSDF-gradient vertex normals (world frame)."""
+        import mitsuba as mi
+
+        if self._scene is None:
+            legacy = self.grid.extract_triangle_mesh(weight_threshold=self.settings.weight_threshold).to_legacy()
+            vertices = np.asarray(legacy.vertices, dtype=np.float32)
+            faces = np.asarray(legacy.triangles, dtype=np.uint32)
+            if len(faces) == 0:
+                raise ValueError("fusion produced an empty surface")
+            mesh = mi.Mesh("fused", len(vertices), len(faces), has_vertex_normals=True)
+            params = mi.traverse(mesh)
+            params["vertex_positions"] = mi.Float(vertices.ravel())
+            params["faces"] = mi.UInt32(faces.ravel())
+            params["vertex_normals"] = mi.Float(np.asarray(legacy.vertex_normals, dtype=np.float32).ravel())
+            params.update()
+            self._scene = mi.load_dict({"type": "scene", "fused": mesh})
+        return self._scene
+
+    def raycast(self, capture: Capture) -> tuple[np.ndarray, np.ndarray]:
+        """(z-depth H x W in metres, 0 where the ray misses; unit normals H x W x 3 in the
+        camera frame, facing the camera) at the capture's pose, through pixel centres.
+
+        Ray-cast on the extracted mesh with Mitsuba (the same ray tracer as the renderer):
+        Open3D's own ``VoxelBlockGrid.ray_cast`` hung at random in about one call in five
+        here (a TBB wait, Open3D 0.20, cf. isl-org/Open3D#6821)."""
+        import drjit as dr
+        import mitsuba as mi
+
+        from .capture import camera_rays, rotate
+
+        s = self.settings
+        h, w = capture.shape
+        index = dr.arange(mi.UInt32, h * w)
+        px, py = mi.Float(index % w), mi.Float(index // w)
+        origin, direction, dir_cam_z = camera_rays(capture.intrinsics, capture.cam_to_world, px, py)
+        si = self.mesh().ray_intersect(mi.Ray3f(origin, direction))
+        z = si.t * dir_cam_z
+        hit = si.is_valid() & (z > s.depth_min_m) & (z < s.depth_max_m)
+        n_cam = rotate(np.linalg.inv(capture.cam_to_world), si.sh_frame.n)
+        n_cam = dr.select(dr.dot(n_cam, mi.Vector3f(px - capture.intrinsics.cx, py - capture.intrinsics.cy,
+                                                    capture.intrinsics.fx)) > 0, -n_cam, n_cam)  # face the camera
+        depth = np.where(np.array(hit), np.array(z), 0.0).reshape(h, w).astype(np.float32)
+        normal = np.where(depth[..., None] > 0, np.array(n_cam).T.reshape(h, w, 3), 0.0)  # Dr.Jit: 3 x N
+        return depth, normal.astype(np.float32)
+
+    def surface(self, capture: Capture) -> tuple[Surface, dict]:
+        """The frame's hole-free surface and what fusion changed (see ``fusion_stats``)."""
+        fused_depth, fused_normal = self.raycast(capture)
+        single = single_frame_surface(capture.depth_m, capture.intrinsics)
+        hit = fused_depth > 0
+        surface = Surface(np.where(hit, fused_depth, single.depth_m).astype(np.float32),
+                          np.where(hit[..., None], fused_normal, single.normal_cam).astype(np.float32), "fusion")
+        return surface, fusion_stats(capture.depth_m, hit, single, surface)
+
+
+def normal_noise_deg(normal_cam: np.ndarray, depth_m: np.ndarray, radius: int = 3) -> float:
+    """Median angle (degrees) between each normal and the mean normal of its
+    (2 radius + 1)^2 window, over windows without a depth edge (depth range < 2 % of z):
+    how rough the map's normals are on smooth surfaces."""
+    from scipy import ndimage
+
+    size = 2 * radius + 1
+    mean = np.stack([ndimage.uniform_filter(normal_cam[..., c], size) for c in range(3)], axis=-1)
+    mean /= np.maximum(np.linalg.norm(mean, axis=-1, keepdims=True), 1e-12)
+    smooth = (ndimage.maximum_filter(depth_m, size) - ndimage.minimum_filter(depth_m, size)) < 0.02 * depth_m
+    cos = np.clip(np.sum(mean * normal_cam, axis=-1), -1, 1)
+    return float(np.degrees(np.median(np.arccos(cos[smooth])))) if smooth.any() else float("nan")
+
+
+def fusion_stats(raw_depth_m: np.ndarray, fused_hit: np.ndarray, single: Surface, fused: Surface) -> dict:
+    """Holes (fraction of pixels) and normal noise (degrees), single-frame vs fused."""
+    raw_hole = raw_depth_m <= 0
+    return {
+        "raw_hole_fraction": float(raw_hole.mean()),
+        "fused_miss_fraction": float((~fused_hit).mean()),
+        "raw_holes_filled_by_fusion": float((raw_hole & fused_hit).sum() / max(raw_hole.sum(), 1)),
+        "normal_noise_deg_single_frame": normal_noise_deg(single.normal_cam, single.depth_m),
+        "normal_noise_deg_fused": normal_noise_deg(fused.normal_cam, fused.depth_m),
+        "final_hole_fraction": float((fused.depth_m <= 0).mean()),
+    }
