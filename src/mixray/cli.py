@@ -125,7 +125,7 @@ def render_seq(
         if r["status"] == "failed":
             typer.secho(f"frame {r['number']} failed: {r['error']}", fg=typer.colors.RED, err=True)
     typer.echo(f"{len(report['frames']) - len(report['failed'])}/{len(report['frames'])} frames in {out}/frames, "
-               f"video {report['video']}, median frame {report['frame_s_median'] or 0:.2f} s, wall {report['wall_s']:.1f} s")
+               f"video {report['video']}, wall {report['wall_s']:.1f} s")
     if report["failed"]:
         raise typer.Exit(1)
 
