@@ -151,7 +151,7 @@ def test_render_writes_every_output(tmp_path):
     assert np.allclose(layers["virtual.A"], 1 - buffers["M"])
 
 
-@pytest.mark.parametrize("command", ["render", "render-seq", "demo", "bench", "flatland", "eval-filter"])
+@pytest.mark.parametrize("command", ["render", "render-seq", "eval", "demo", "bench", "flatland", "eval-filter"])
 def test_every_command_has_help_with_example(command):
     result = CliRunner().invoke(app, [command, "--help"])
     assert result.exit_code == 0

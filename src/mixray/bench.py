@@ -127,26 +127,16 @@ def peer_scene(renderer: Renderer, spp: int = 16):
 
     from .virtual import load_shape
 
+    from .groundtruth import mitsuba_envmap, mitsuba_sensor
+
     s = renderer.scene
     intr, (h, w) = s.capture.intrinsics, s.capture.shape
-    # OpenCV camera (x right, y down) -> Mitsuba camera (x left, y up): flip x and y.
-    flip = np.diag([-1.0, -1.0, 1.0, 1.0])
-    env_to_world = np.eye(4)
-    env_to_world[:3, :3] = s.environment.env_to_world @ np.diag([-1.0, -1.0, 1.0])  # Mitsuba lat-long frame
     objects = {f"object_{i}": load_shape(o) for i, o in enumerate(s.objects)}
     return mi.load_dict({
         "type": "scene",
         "integrator": {"type": "path", "max_depth": 3},
-        "sensor": {
-            "type": "perspective", "fov_axis": "y", "fov": float(np.degrees(2 * np.arctan(h / (2 * intr.fy)))),
-            "principal_point_offset_x": float((intr.cx + 0.5 - w / 2) / w),
-            "principal_point_offset_y": float((intr.cy + 0.5 - h / 2) / h),
-            "to_world": mi.ScalarTransform4f((s.capture.cam_to_world @ flip).tolist()),
-            "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}},
-            "sampler": {"type": "independent", "sample_count": spp},
-        },
-        "env": {"type": "envmap", "bitmap": mi.Bitmap(s.environment.radiance),
-                "to_world": mi.ScalarTransform4f(env_to_world.tolist())},
+        "sensor": mitsuba_sensor(intr, s.capture.cam_to_world, w, h, spp),
+        "env": mitsuba_envmap(s.environment),
         "real": depth_mesh(renderer),
         **objects,
     })

@@ -174,6 +174,48 @@ def bench(
 EVAL_SCENES = {"desk": "scene.toml", "sun": "scene_sun.toml", "glossy": "scene_glossy.toml"}
 
 
+@app.command("eval")
+def eval_truth(
+    json_path: Path = typer.Option(Path("out/eval.json"), "--json", help="Where to write the JSON results."),
+    report: Path = typer.Option(Path("out/eval"), "--report", help="Folder for report.md and its PNGs."),
+    scenes: str = typer.Option("desk,outdoor,curved", help="Comma-separated ground-truth scenes."),
+    repeats: int = typer.Option(3, min=1, help="Warm repeats per timing (the median is reported)."),
+    max_spp: int = typer.Option(1024, min=1, help="Largest spp of the path-tracing convergence curve."),
+):
+    """Compare mixray with Mitsuba path tracing (and OIDN) against path-traced ground truth.
+
+    Scenes and their cached ground truth live in examples/groundtruth (regenerate with
+    python examples/groundtruth/build.py).
+
+    Example: mixray eval --json out/eval.json --report out/eval
+    """
+    from tqdm import tqdm
+
+    from . import backend
+    from .eval_groundtruth import GROUNDTRUTH_DIR, evaluate, plot_scene, write_report
+
+    backend.use("cpu")
+    names = [n.strip() for n in scenes.split(",") if n.strip()]
+    from .groundtruth import SCENES
+
+    unknown = [n for n in names if n not in SCENES]
+    if unknown:
+        _fail(f"--scenes: unknown scene {unknown[0]!r}; known: {sorted(SCENES)}")
+    report.mkdir(parents=True, exist_ok=True)
+    results = {}
+    bar = tqdm(names, desc="scenes", unit="scene", file=sys.stderr, disable=None)
+    for name in bar:
+        results[name] = evaluate(name, os.path.join(GROUNDTRUTH_DIR, name), repeats, max_spp, bar.set_description)
+        plot_scene(name, results[name], str(report))
+    machine = f"{os.cpu_count()} CPU cores, Dr.Jit {backend.VARIANTS['cpu']}"
+    write_report(results, str(report), machine)
+    out = {"machine": machine, "scenes": {n: {k: v for k, v in r.items() if k != "images"} for n, r in results.items()}}
+    _write_json(json_path, out)
+    typer.echo(json.dumps({n: {"equal_quality_speedup": r["equal_quality_speedup"],
+                               "rmse_filtered16": r["methods"]["mixray_filtered16"]["rmse"],
+                               "method_error_rmse": r["method_error_rmse"]} for n, r in results.items()}, indent=2))
+
+
 @app.command("eval-filter")
 def eval_filter(
     json_path: Path = typer.Option(Path("out/eval_filter.json"), "--json", help="Where to write the JSON results."),

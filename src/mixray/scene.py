@@ -238,12 +238,11 @@ def _object(f: _Fields, base: str) -> VirtualObject:
     return obj
 
 
-def load_scene(path: str | os.PathLike) -> Scene:
-    """Parse and validate a scene file; loads every input it names."""
+def _read_toml(path: str) -> tuple[dict, str]:
+    """(document, folder) of a scene file; unknown top-level keys rejected."""
     from . import backend
 
     backend.ensure_variant()
-    path = os.fspath(path)
     if not os.path.isfile(path):
         raise InputError(path, None, "scene file not found")
     try:
@@ -251,23 +250,41 @@ def load_scene(path: str | os.PathLike) -> Scene:
             doc = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(path, None, f"invalid TOML: {exc}") from exc
-    base = os.path.dirname(os.path.abspath(path))
-    _Fields(path, "", doc, "")  # unknown top-level keys
-    if ("capture" in doc) == ("sequence" in doc):
-        raise InputError(path, "capture", "give exactly one of [capture] (one RGB-D image) or [sequence]")
+    _Fields(path, "", doc, "")
     if "envmap" not in doc:
         raise InputError(path, "envmap", "missing table")
+    return doc, os.path.dirname(os.path.abspath(path))
+
+
+def _environment_and_objects(path: str, doc: dict, base: str) -> tuple[Environment, list[VirtualObject]]:
+    environment = _environment(_Fields(path, "envmap", doc["envmap"], "envmap"), base)
+    objects_doc = doc.get("object", [])
+    if not isinstance(objects_doc, list):
+        raise InputError(path, "object", "use [[object]] tables")
+    return environment, [_object(_Fields(path, f"object[{i}]", o, "object"), base) for i, o in enumerate(objects_doc)]
+
+
+def load_scene_parts(path: str | os.PathLike) -> tuple[Environment, list[VirtualObject]]:
+    """The environment and virtual objects of a scene file, without its capture (for
+    building a capture: groundtruth.build)."""
+    path = os.fspath(path)
+    doc, base = _read_toml(path)
+    return _environment_and_objects(path, doc, base)
+
+
+def load_scene(path: str | os.PathLike) -> Scene:
+    """Parse and validate a scene file; loads every input it names."""
+    path = os.fspath(path)
+    doc, base = _read_toml(path)
+    if ("capture" in doc) == ("sequence" in doc):
+        raise InputError(path, "capture", "give exactly one of [capture] (one RGB-D image) or [sequence]")
     sequence = None
     if "sequence" in doc:
         sequence = _sequence(_Fields(path, "sequence", doc["sequence"], "sequence"), base)
         capture = sequence.capture(0)
     else:
         capture = _capture(_Fields(path, "capture", doc["capture"], "capture"), base)
-    environment = _environment(_Fields(path, "envmap", doc["envmap"], "envmap"), base)
-    objects_doc = doc.get("object", [])
-    if not isinstance(objects_doc, list):
-        raise InputError(path, "object", "use [[object]] tables")
-    objects = [_object(_Fields(path, f"object[{i}]", o, "object"), base) for i, o in enumerate(objects_doc)]
+    environment, objects = _environment_and_objects(path, doc, base)
     r = _Fields(path, "render", doc.get("render", {}), "render")
     trace = TraceSettings(aa=r.number("aa", 4, integer=True, minimum=1),
                           secondary=r.number("secondary", 4, integer=True, minimum=1),
