@@ -38,7 +38,8 @@ def test_sensor_rays_match_our_camera_rays():
 
     idx = dr.arange(mi.UInt32, W * H)
     o, d, dir_cam_z = camera_rays(INTR, pose, mi.Float(idx % W), mi.Float(idx // W))
-    si = mi.load_dict({"type": "scene", "plane": plane}).ray_intersect(mi.Ray3f(o, d))
+    real = mi.load_dict({"type": "scene", "plane": plane})  # alive until si is evaluated
+    si = real.ray_intersect(mi.Ray3f(o, d))
     ours = np.array(si.t - NEAR_CLIP_M / dir_cam_z).reshape(H, W)
     assert np.all(np.isfinite(ours))
     assert np.mean(np.abs(aov / ours - 1)) < 1e-3

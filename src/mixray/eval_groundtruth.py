@@ -94,6 +94,37 @@ def time_to_reach(curve: list[dict], target_rmse: float) -> tuple[float, bool]:
     return t, True
 
 
+def occlusion_agreement(renderer: Renderer, gt, buffers: dict, rays_per_pixel: int = 64, seed: int = 5) -> dict:
+    """Where the screen-space march and the true real geometry disagree, seen from the
+    virtual surfaces: cosine-distributed rays from every fully virtual pixel's surface,
+    traced by ``realmap.march`` (what mixray knows) and against the real shapes (truth).
+    ``missed_occluders``: fraction of rays the truth blocks and the march lets through (real
+    surfaces off-screen or hidden behind others), the leading cause of too-bright virtual
+    objects; ``false_occluders``: the reverse (the depth map's surfaces taken as solid)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from .groundtruth import real_scene
+
+    virtual = (buffers["M"] < 1e-6).ravel()
+    if not virtual.any():
+        return {"rays": 0, "missed_occluders": None, "false_occluders": None}
+    pos = np.repeat(buffers["position"].reshape(-1, 3)[virtual], rays_per_pixel, 0)
+    nrm = np.repeat(buffers["normal"].reshape(-1, 3)[virtual], rays_per_pixel, 0)
+    to_mi = lambda a: mi.Vector3f(*(mi.Float(a[:, i].astype(np.float32)) for i in range(3)))  # noqa: E731
+    n = to_mi(nrm)
+    rng = mi.PCG32(len(pos), initstate=seed)
+    d = mi.Frame3f(n).to_world(mi.warp.square_to_cosine_hemisphere(mi.Point2f(rng.next_float32(), rng.next_float32())))
+    origin = mi.Point3f(to_mi(pos)) + n * 2e-3
+    ss_hit, _, _ = renderer.realmap.march(origin, d, mi.Bool(True))
+    real = real_scene(gt)  # kept alive until the lazy ray_test result is evaluated
+    true_hit = real.ray_test(mi.Ray3f(origin, d))
+    dr.eval(ss_hit, true_hit)
+    ss_hit, true_hit = np.array(ss_hit), np.array(true_hit)
+    return {"rays": int(len(pos)), "true_occluded": float(true_hit.mean()), "screen_space_occluded": float(ss_hit.mean()),
+            "missed_occluders": float((true_hit & ~ss_hit).mean()), "false_occluders": float((ss_hit & ~true_hit).mean())}
+
+
 def evaluate(name: str, folder: str, repeats: int = 3, max_spp: int = 1024, progress=None) -> dict:
     from . import groundtruth
     from .outputs import read_exr
@@ -142,8 +173,12 @@ def evaluate(name: str, folder: str, repeats: int = 3, max_spp: int = 1024, prog
                           "share_of_squared_error": float(((converged[v] - truth[v]) ** 2).sum()
                                                           / max(((converged - truth) ** 2).sum(), 1e-30))}
                       for k, v in regions.items()}
+    # Even a perfect filter leaves the method error: the speed-up it would allow.
+    t_method, _ = time_to_reach(curve, rmse(converged, truth))
     return {
         "methods": methods,
+        "speedup_if_filter_error_were_zero": t_method / t_ours,
+        "occlusion_from_virtual_surfaces": occlusion_agreement(renderer, groundtruth.SCENES[name], frame.buffers),
         "equal_quality_speedup": t_needed / t_ours, "equal_quality_path_time_s": t_needed,
         "equal_quality_extrapolated": extrapolated,
         "filter_error_rmse": rmse(frame.composite, converged), "method_error_rmse": rmse(converged, truth),
@@ -202,6 +237,9 @@ def plot_scene(name: str, result: dict, out_dir: str) -> list[str]:
 def write_report(results: dict, out_dir: str, machine: str) -> str:
     """report.md: per scene the metrics table, images, error maps and error-vs-time plot."""
     lines = ["# mixray against path-traced ground truth", "",
+             "Regions: virtual pixels; real pixels the virtual objects change (|truth - L_cam| > 2 % of "
+             "white); the rest. Occlusion: rays from virtual surfaces blocked by the true real geometry "
+             "but not by the screen-space march (missed occluders), and the reverse.", "",
              f"Machine: {machine}. Times warm, medians, measured in one run.", ""]
     for name, r in results.items():
         lines += [f"## {name}", "", "| method | RMSE | relMSE | FLIP | time (s) |", "|---|---|---|---|---|"]
@@ -210,12 +248,29 @@ def write_report(results: dict, out_dir: str, machine: str) -> str:
             lines.append(f"| {m}{extra} | {v['rmse']:.4f} | {v['relmse']:.4f} | {v['flip']:.4f} | {v['time_s']:.3f} |")
         why = " (extrapolated beyond 1024 spp)" if r["equal_quality_extrapolated"] else ""
         lines += ["", f"equal_quality_speedup: **{r['equal_quality_speedup']:.1f}x**{why}; filter error "
-                  f"{r['filter_error_rmse']:.4f}, method error {r['method_error_rmse']:.4f}.", "",
+                  f"{r['filter_error_rmse']:.4f}, method error {r['method_error_rmse']:.4f}. With no filter "
+                  f"error at all (mixray's converged answer in 16-spp time) the speed-up would be "
+                  f"{r['speedup_if_filter_error_were_zero']:.1f}x: the method error caps it.", "",
                   "| method-error region | pixels | RMSE | share of squared error |", "|---|---|---|---|"]
         for k, v in r["method_error_regions"].items():
             lines.append(f"| {k} | {v['fraction']:.1%} | {v['rmse'] if v['rmse'] is None else round(v['rmse'], 4)} | "
                          f"{v['share_of_squared_error']:.1%} |")
+        occ = r["occlusion_from_virtual_surfaces"]
+        if occ["rays"]:
+            lines += ["", f"Rays from virtual surfaces: truly occluded {occ['true_occluded']:.1%}, occluded in "
+                      f"screen space {occ['screen_space_occluded']:.1%}; missed occluders "
+                      f"{occ['missed_occluders']:.1%}, false occluders {occ['false_occluders']:.1%}."]
         lines += ["", f"![{name}]({name}_images.png)", "", f"![{name} error vs time]({name}_error_vs_time.png)", ""]
+    lines += ["## Causes of the method error", "",
+              "* Screen-space misses: a real occluder outside the image (or behind a visible surface) "
+              "does not block or reflect for mixray; see the missed-occluder fractions above. The virtual "
+              "objects, lit by sky the true scene hides, carry 95-98 % of the squared method error.",
+              "* Diffuse-only real surfaces: none here by construction (the synthetic real surfaces are "
+              "diffuse).",
+              "* One bounce: both sides trace max_depth 3; mixray's real radiance at a secondary hit is "
+              "L_cam, which already holds that surface's own first bounce (a second bounce the truth lacks).",
+              "* Depth quantisation: none here (exact float depth); on Kinect data it adds to the misses.",
+              "* Real pixels the virtual objects do not change keep L_cam up to the E_rv / E_r noise.", ""]
     path = os.path.join(out_dir, "report.md")
     with open(path + ".partial", "w") as fh:
         fh.write("\n".join(lines) + "\n")

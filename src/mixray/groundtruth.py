@@ -265,6 +265,13 @@ def mitsuba_scene(gt: GroundTruthScene, environment, objects=(), spp: int = 16, 
     })
 
 
+def real_scene(gt: GroundTruthScene):
+    """The real shapes alone, for ray casts."""
+    import mitsuba as mi
+
+    return mi.load_dict({"type": "scene", **gt.real()})
+
+
 def exact_depth(gt: GroundTruthScene) -> np.ndarray:
     """z-depth (metres) of the real surfaces through our pixel centres; 0 where a ray misses."""
     import drjit as dr
@@ -272,7 +279,7 @@ def exact_depth(gt: GroundTruthScene) -> np.ndarray:
 
     from .capture import camera_rays
 
-    scene = mi.load_dict({"type": "scene", **gt.real()})
+    scene = real_scene(gt)
     idx = dr.arange(mi.UInt32, gt.width * gt.height)
     origin, direction, dir_cam_z = camera_rays(gt.intrinsics, camera_pose(gt.pitch_deg), mi.Float(idx % gt.width),
                                                mi.Float(idx // gt.width))
