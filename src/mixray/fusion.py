@@ -68,6 +68,7 @@ class FusedMap:
             device=o3c.Device("CPU:0"))
         self.frames = 0
         self._scene = None  # Mitsuba scene of the extracted surface, built on first ray-cast
+        self.last = None
 
     def integrate(self, capture: Capture) -> None:
         o3d, o3c = _o3d()
@@ -133,6 +134,7 @@ class FusedMap:
         hit = fused_depth > 0
         surface = Surface(np.where(hit, fused_depth, single.depth_m).astype(np.float32),
                           np.where(hit[..., None], fused_normal, single.normal_cam).astype(np.float32), "fusion")
+        self.last = (capture, single, surface, hit)  # for plot_fusion
         return surface, fusion_stats(capture.depth_m, hit, single, surface)
 
 
@@ -161,3 +163,27 @@ def fusion_stats(raw_depth_m: np.ndarray, fused_hit: np.ndarray, single: Surface
         "normal_noise_deg_fused": normal_noise_deg(fused.normal_cam, fused.depth_m),
         "final_hole_fraction": float((fused.depth_m <= 0).mean()),
     }
+
+
+def plot_fusion(capture: Capture, single: Surface, fused: Surface, fused_hit: np.ndarray, path: str) -> None:
+    """PNG: the raw depth's holes, the single-frame and the fused normals (camera frame,
+    RGB = 0.5 + 0.5 n) and where the fused surface is used."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    stats = fusion_stats(capture.depth_m, fused_hit, single, fused)
+    fig, ax = plt.subplots(1, 4, figsize=(20, 4.2))
+    panels = [(capture.depth_m <= 0, f"raw depth holes ({stats['raw_hole_fraction']:.1%})", "gray"),
+              (0.5 + 0.5 * single.normal_cam, f"single-frame normals (noise {stats['normal_noise_deg_single_frame']:.1f} deg)", None),
+              (0.5 + 0.5 * fused.normal_cam, f"fused normals (noise {stats['normal_noise_deg_fused']:.1f} deg)", None),
+              (fused_hit, f"fused surface used ({1 - stats['fused_miss_fraction']:.1%}; "
+               f"{stats['raw_holes_filled_by_fusion']:.0%} of holes)", "gray")]
+    for a, (img, title, cmap) in zip(ax, panels):
+        a.imshow(np.clip(img, 0, 1) if cmap is None else img, cmap=cmap)
+        a.set_title(title)
+        a.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=60, format="png")
+    plt.close(fig)

@@ -10,7 +10,8 @@ flow, one Ray task per frame, then an mp4.
   a staging folder, the PNG last: a frame is finished when its PNG exists, and finished
   frames are skipped when the command runs again. A frame that fails (unreadable depth, ...)
   is reported with its cause; the others go on. ``DIR/sequence.mp4`` (H.264) holds the
-  finished frames in order; ``DIR/sequence_report.json`` the per-frame status and timings.
+  finished frames in order; ``DIR/sequence_report.json`` the per-frame status and timings;
+  ``DIR/fusion.png`` what fusion changed on the first frame rendered.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from dataclasses import replace
 import numpy as np
 
 from .errors import InputError
+from .fusion import plot_fusion
 from .outputs import atomic_outputs, write_exr, write_png
 
 FRAMES_DIR = "frames"
@@ -173,6 +175,9 @@ def render_sequence(scene_path: str, out_dir: str, frames: str | None = None, wo
         i = seq.numbers.index(n)
         try:
             _, surface, stats[n] = frame_surface(scene, i, fused)
+            if fused is not None and len(stats) == 1:  # what fusion did, as a picture
+                with atomic_outputs(out_dir) as stage:
+                    plot_fusion(*fused.last, os.path.join(stage, "fusion.png"))
         except InputError as exc:
             results[n] = {"number": n, "status": "failed", "error": str(exc), "time_s": 0.0}
             bar.update(1)
