@@ -121,7 +121,7 @@ def test_static_points_reproject_across_frames_within_a_pixel():
     """Pose convention (camera-to-world, TUM quaternion order, interpolation to the colour
     timestamps): a corner of frame k, back-projected with its depth and moved by the ground
     truth poses into frame k + 1, lands where its image patch is found there. Pooled over the
-    four pairs the median error is under 1 px (measured 0.8; per pair 1.0, 0.6, 0.7, 2.3 px:
+    four pairs the median error is under 1 px (measured 0.94; per pair 0.96, 0.61, 0.69, 2.28 px:
     the last pair is the most motion-blurred). Inverted poses (world-to-camera) find almost
     no match."""
     import imageio.v3 as iio
