@@ -2,11 +2,11 @@
 
 The paper reconstructs the real scene with KinectFusion; a single Kinect depth map has holes
 (18 % of a bundled fr1_360 frame) and disparity-quantised noise. Here the frames of a
-sequence are integrated into an Open3D tensor ``VoxelBlockGrid`` (CPU) at their world poses
-and the truncated signed distance is ray-cast back into each frame's camera: z-depth and
-the TSDF gradient as normal (Open3D returns it in the camera frame). Pixels the ray-cast misses (nothing observed along the ray in
-any frame) keep the single-frame map (realworld.single_frame_surface), so the map stays
-hole-free.
+sequence are integrated into an Open3D tensor ``VoxelBlockGrid`` (CPU) at their world poses,
+the zero level set is extracted (marching cubes; vertex normals from the TSDF gradient) and
+ray-cast from each frame's camera with Mitsuba: z-depth and the interpolated normal.
+Pixels whose ray misses the fused surface (nothing observed there in any frame) keep the
+single-frame map (realworld.single_frame_surface), so the map stays hole-free.
 
 Units: metres; poses camera-to-world (OpenCV camera: x right, y down, z forward).
 """
