@@ -26,7 +26,7 @@ def test_sensor_rays_match_our_camera_rays():
     offset is 2 % off."""
     import mitsuba as mi
 
-    from mixray.capture import camera_rays
+    from mixray.capture import pixel_centre_rays
     from mixray.groundtruth import NEAR_CLIP_M, _trs, camera_pose, mitsuba_sensor
 
     pose = camera_pose(25.0)
@@ -34,10 +34,7 @@ def test_sensor_rays_match_our_camera_rays():
     plane = {"type": "rectangle", "to_world": _trs((0.3, 0.8, 2.5), (150, 20, 0), (20, 20, 1))}
     aov = _render({"type": "scene", "integrator": {"type": "aov", "aovs": "t:depth"},
                    "sensor": mitsuba_sensor(INTR, pose, W, H, 256), "plane": plane}, 256)[..., -1]
-    import drjit as dr
-
-    idx = dr.arange(mi.UInt32, W * H)
-    o, d, dir_cam_z = camera_rays(INTR, pose, mi.Float(idx % W), mi.Float(idx // W))
+    o, d, dir_cam_z = pixel_centre_rays(INTR, pose, W, H)
     real = mi.load_dict({"type": "scene", "plane": plane})  # alive until si is evaluated
     si = real.ray_intersect(mi.Ray3f(o, d))
     ours = np.array(si.t - NEAR_CLIP_M / dir_cam_z).reshape(H, W)
@@ -51,10 +48,7 @@ def test_envmap_orientation_matches_ours():
     our lookup (nearest texel) agree to within the interpolation difference of a smooth
     map (half a texel of its steepest slope, 0.013 here, bound 0.03); a mirrored axis
     would differ by up to 1."""
-    import drjit as dr
-    import mitsuba as mi
-
-    from mixray.capture import camera_rays
+    from mixray.capture import pixel_centre_rays
     from mixray.envmap import EnvSampler, make_environment
     from mixray.groundtruth import camera_pose, mitsuba_envmap, mitsuba_sensor
 
@@ -66,8 +60,7 @@ def test_envmap_orientation_matches_ours():
     theirs = _render({"type": "scene", "integrator": {"type": "path", "max_depth": 1},
                       "sensor": mitsuba_sensor(Intrinsics(12.0, 12.0, 19.5, 14.5), pose, W, H, 16),
                       "env": mitsuba_envmap(env)}, 16)[..., :3]
-    idx = dr.arange(mi.UInt32, W * H)
-    _, d, _ = camera_rays(Intrinsics(12.0, 12.0, 19.5, 14.5), pose, mi.Float(idx % W), mi.Float(idx // W))
+    _, d, _ = pixel_centre_rays(Intrinsics(12.0, 12.0, 19.5, 14.5), pose, W, H)
     ours = np.array(EnvSampler(env).eval(d)).T.reshape(H, W, 3)
     assert np.max(np.abs(theirs - ours)) < 0.03
 

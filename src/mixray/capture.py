@@ -186,6 +186,15 @@ def camera_rays(intr: Intrinsics, cam_to_world: np.ndarray, px, py):
     return origin, rotate(cam_to_world, d_cam), d_cam.z
 
 
+def pixel_centre_rays(intr: Intrinsics, cam_to_world: np.ndarray, width: int, height: int):
+    """``camera_rays`` through every pixel centre, row-major (pixel i at column i % width)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    index = dr.arange(mi.UInt32, width * height)
+    return camera_rays(intr, cam_to_world, mi.Float(index % width), mi.Float(index // width))
+
+
 def project(intr: Intrinsics, p_cam):
     """Camera-frame points -> continuous pixel coordinates (u, v), OpenCV convention."""
     return intr.fx * p_cam.x / p_cam.z + intr.cx, intr.fy * p_cam.y / p_cam.z + intr.cy

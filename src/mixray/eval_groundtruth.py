@@ -69,16 +69,16 @@ def _warm_time(fn, repeats: int) -> tuple[float, object]:
     return statistics.median(times), result
 
 
-def path_convergence(mts_scene, truth, max_spp: int, repeats: int) -> list[dict]:
-    """RMSE and warm time of Mitsuba path tracing at 1, 2, 4, .. max_spp."""
+def path_convergence(mts_scene, truth, max_spp: int, repeats: int) -> tuple[list[dict], dict[int, np.ndarray]]:
+    """RMSE and warm time of Mitsuba path tracing at 1, 2, 4, .. max_spp, and the images."""
     from .groundtruth import render_image
 
-    curve, spp = [], 1
+    curve, images, spp = [], {}, 1
     while spp <= max_spp:
-        t, img = _warm_time(lambda: render_image(mts_scene, spp, seed=7), repeats if spp <= 64 else 1)
-        curve.append({"spp": spp, "time_s": t, "rmse": rmse(img, truth)})
+        t, images[spp] = _warm_time(lambda: render_image(mts_scene, spp, seed=7), repeats if spp <= 64 else 1)
+        curve.append({"spp": spp, "time_s": t, "rmse": rmse(images[spp], truth)})
         spp *= 2
-    return curve
+    return curve, images
 
 
 def time_to_reach(curve: list[dict], target_rmse: float) -> tuple[float, bool]:
@@ -148,10 +148,10 @@ def evaluate(name: str, folder: str, repeats: int = 3, max_spp: int = 1024, prog
 
     say(f"{name}: Mitsuba path tracing, convergence curve")
     mts = groundtruth.mitsuba_scene(groundtruth.SCENES[name], scene.environment, scene.objects)
-    curve = path_convergence(mts, truth, max_spp, repeats)
+    curve, path_images = path_convergence(mts, truth, max_spp, repeats)
     fits = [c for c in curve if c["time_s"] <= t_ours] or curve[:1]
     equal = fits[-1]
-    path_img = groundtruth.render_image(mts, equal["spp"], seed=7)
+    path_img = path_images[equal["spp"]]
     import pyoidn
 
     t_oidn, oidn_img = _warm_time(lambda: pyoidn.denoise(np.ascontiguousarray(path_img, np.float32), hdr=True), repeats)

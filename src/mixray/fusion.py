@@ -110,19 +110,16 @@ class FusedMap:
         import drjit as dr
         import mitsuba as mi
 
-        from .capture import camera_rays, rotate
+        from .capture import pixel_centre_rays, rotate
 
         s = self.settings
         h, w = capture.shape
-        index = dr.arange(mi.UInt32, h * w)
-        px, py = mi.Float(index % w), mi.Float(index // w)
-        origin, direction, dir_cam_z = camera_rays(capture.intrinsics, capture.cam_to_world, px, py)
+        origin, direction, dir_cam_z = pixel_centre_rays(capture.intrinsics, capture.cam_to_world, w, h)
         si = self.mesh().ray_intersect(mi.Ray3f(origin, direction))
         z = si.t * dir_cam_z
         hit = si.is_valid() & (z > s.depth_min_m) & (z < s.depth_max_m)
-        n_cam = rotate(np.linalg.inv(capture.cam_to_world), si.sh_frame.n)
-        n_cam = dr.select(dr.dot(n_cam, mi.Vector3f(px - capture.intrinsics.cx, py - capture.intrinsics.cy,
-                                                    capture.intrinsics.fx)) > 0, -n_cam, n_cam)  # face the camera
+        n_world = dr.select(dr.dot(si.sh_frame.n, direction) > 0, -si.sh_frame.n, si.sh_frame.n)  # face the camera
+        n_cam = rotate(np.linalg.inv(capture.cam_to_world), n_world)
         depth = np.where(np.array(hit), np.array(z), 0.0).reshape(h, w).astype(np.float32)
         normal = np.where(depth[..., None] > 0, np.array(n_cam).T.reshape(h, w, 3), 0.0)  # Dr.Jit: 3 x N
         return depth, normal.astype(np.float32)
@@ -133,9 +130,10 @@ class FusedMap:
         single = single_frame_surface(capture.depth_m, capture.intrinsics)
         hit = fused_depth > 0
         surface = Surface(np.where(hit, fused_depth, single.depth_m).astype(np.float32),
-                          np.where(hit[..., None], fused_normal, single.normal_cam).astype(np.float32), "fusion")
-        self.last = (capture, single, surface, hit)  # for plot_fusion
-        return surface, fusion_stats(capture.depth_m, hit, single, surface)
+                          np.where(hit[..., None], fused_normal, single.normal_cam).astype(np.float32))
+        stats = fusion_stats(capture.depth_m, hit, single, surface)
+        self.last = (capture, single, surface, hit, stats)  # for plot_fusion
+        return surface, stats
 
 
 def normal_noise_deg(normal_cam: np.ndarray, depth_m: np.ndarray, radius: int = 3) -> float:
@@ -165,15 +163,15 @@ def fusion_stats(raw_depth_m: np.ndarray, fused_hit: np.ndarray, single: Surface
     }
 
 
-def plot_fusion(capture: Capture, single: Surface, fused: Surface, fused_hit: np.ndarray, path: str) -> None:
+def plot_fusion(capture: Capture, single: Surface, fused: Surface, fused_hit: np.ndarray, stats: dict,
+                path: str) -> None:
     """PNG: the raw depth's holes, the single-frame and the fused normals (camera frame,
-    RGB = 0.5 + 0.5 n) and where the fused surface is used."""
+    RGB = 0.5 + 0.5 n) and where the fused surface is used; ``stats`` from fusion_stats."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    stats = fusion_stats(capture.depth_m, fused_hit, single, fused)
     fig, ax = plt.subplots(1, 4, figsize=(20, 4.2))
     panels = [(capture.depth_m <= 0, f"raw depth holes ({stats['raw_hole_fraction']:.1%})", "gray"),
               (0.5 + 0.5 * single.normal_cam, f"single-frame normals (noise {stats['normal_noise_deg_single_frame']:.1f} deg)", None),

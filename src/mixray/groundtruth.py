@@ -277,12 +277,10 @@ def exact_depth(gt: GroundTruthScene) -> np.ndarray:
     import drjit as dr
     import mitsuba as mi
 
-    from .capture import camera_rays
+    from .capture import pixel_centre_rays
 
     scene = real_scene(gt)
-    idx = dr.arange(mi.UInt32, gt.width * gt.height)
-    origin, direction, dir_cam_z = camera_rays(gt.intrinsics, camera_pose(gt.pitch_deg), mi.Float(idx % gt.width),
-                                               mi.Float(idx // gt.width))
+    origin, direction, dir_cam_z = pixel_centre_rays(gt.intrinsics, camera_pose(gt.pitch_deg), gt.width, gt.height)
     si = scene.ray_intersect(mi.Ray3f(origin, direction))
     z = dr.select(si.is_valid(), si.t * dir_cam_z, 0.0)
     return np.array(z, dtype=np.float32).reshape(gt.height, gt.width)

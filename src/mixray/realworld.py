@@ -149,7 +149,6 @@ class Surface:
 
     depth_m: np.ndarray
     normal_cam: np.ndarray
-    source: str = "single_frame"  # or "fusion"
 
 
 def single_frame_surface(depth_m: np.ndarray, intr) -> Surface:
@@ -175,7 +174,6 @@ class RealWorldMap:
         surface = surface or single_frame_surface(capture.depth_m, self.intr)
         if surface.depth_m.shape != capture.shape:
             raise ValueError(f"surface is {surface.depth_m.shape}, capture {capture.shape}")
-        self.surface = surface
         self.depth_filled_m = surface.depth_m.astype(np.float32)
         self.normal_cam = surface.normal_cam.astype(np.float32)
         self.z = mi.Float(self.depth_filled_m.ravel())

@@ -183,8 +183,8 @@ def _sequence(f: _Fields, base: str) -> Sequence:
     fusion = f.table.get("fusion", True)
     if not isinstance(fusion, bool):
         raise f.error("fusion", f"expected true or false, got {fusion!r}")
-    d = FusionSettings()
-    settings = FusionSettings(voxel_size_m=f.number("voxel_size", d.voxel_size_m, positive=True)) if fusion else None
+    settings = (FusionSettings(voxel_size_m=f.number("voxel_size", FusionSettings.voxel_size_m, positive=True))
+                if fusion else None)
     return Sequence(folder, selected, numbers, intrinsics, depth_scale, _exposure(f), settings)
 
 
