@@ -164,9 +164,10 @@ class EnvSampler:
         radiance = dr.gather(mi.Color3f, self.texels, index)
         return d_world, radiance, pdf
 
-    def draw(self, rng):
-        """Fresh independent samples from the continuous density (3 numbers of ``rng``)."""
-        return self.sample(rng.next_float32(), rng.next_float32(), rng.next_float32())
+    def draw(self, rng, u=None):
+        """Samples from the continuous density: ``u`` (uniform on [0, 1), e.g. stratified)
+        picks the texel by its CDF, ``rng`` the rest."""
+        return self.sample(rng.next_float32() if u is None else u, rng.next_float32(), rng.next_float32())
 
     def table(self, size: int = TABLE_SIZE, seed: int = 0) -> "EnvTable":
         """Precompute ``size`` importance samples (stratified in the texel CDF)."""
@@ -210,12 +211,13 @@ class EnvTable:
 
         return cols(self.direction), cols(self.radiance), np.asarray(self.pdf, np.float64)
 
-    def draw(self, rng):
-        """get_importance_sample: a table entry picked uniformly (1 number of ``rng``)."""
+    def draw(self, rng, u=None):
+        """get_importance_sample: the table entry at ``u`` (uniform on [0, 1), e.g.
+        stratified; entries are in CDF order), or at a fresh number of ``rng``."""
         import drjit as dr
         import mitsuba as mi
 
-        index = dr.minimum(mi.UInt32(rng.next_float32() * self.size), self.size - 1)
+        index = dr.minimum(mi.UInt32((rng.next_float32() if u is None else u) * self.size), self.size - 1)
         return (
             dr.gather(mi.Vector3f, self.direction, index),
             dr.gather(mi.Color3f, self.radiance, index),

@@ -66,18 +66,17 @@ class FilterSettings:
     bf: float = 2.0  # clamped cosine, flatland.bf_cosine()
 
 
-def environment_band(radiance: np.ndarray, l_max: int = 64, fraction: float = 0.99) -> float:
-    """Be: the 99 % band (SH degree l, radians^-1) of the luminance's non-DC power per degree,
-    weighted by 1 / l^2 as a shadow edge passes it into irradiance (flatland.edge_weighted_band).
+def environment_power(radiance: np.ndarray, l_max: int = 64) -> np.ndarray:
+    """Spherical-harmonic power per degree of the map's luminance, C_l = sum_m |a_lm|^2,
+    l = 0..l_max (fewer where the map's rows cannot resolve them).
 
-    Spherical-harmonic power per degree C_l = sum_m |a_lm|^2, computed by an FFT over each
-    row (the m's) and a quadrature over rows with the normalised associated Legendre
-    functions, on a map box-filtered to about 2 (l_max + 1) rows.
+    Computed by an FFT over each row (the m's) and a quadrature over rows with the
+    normalised associated Legendre functions, on a map box-filtered to about 2 (l_max + 1)
+    rows.
     """
     from scipy.special import sph_harm_y
 
     from .envmap import LUMINANCE
-    from .flatland import edge_weighted_band
 
     lum = radiance @ LUMINANCE
     l_max = min(l_max, lum.shape[0] // 2 - 1)  # what the map's rows can resolve
@@ -99,8 +98,58 @@ def environment_band(radiance: np.ndarray, l_max: int = 64, fraction: float = 0.
         a_lm = y.reshape(len(ls), h, sub).sum(axis=2) @ f_m[:, m]
         power[m:] += (1 if m == 0 else 2) * np.abs(a_lm) ** 2
     if power[1:].sum() <= 1e-6 * power[0]:  # constant up to quadrature error (~1e-9 per l): no band
+        power[1:] = 0.0
+    return power
+
+
+def environment_band(radiance: np.ndarray, l_max: int = 64, fraction: float = 0.99) -> float:
+    """Be: the 99 % band (SH degree l, radians^-1) of the luminance's non-DC power per degree,
+    weighted by 1 / l^2 as a shadow edge passes it into irradiance (flatland.edge_weighted_band).
+    Reported per map; the per-pixel bands use the whole spectrum (``DirectBand``)."""
+    return power_band(environment_power(radiance, l_max), fraction)
+
+
+def power_band(power_per_degree: np.ndarray, fraction: float = 0.99) -> float:
+    """``environment_band`` of a power spectrum C_l, l = 0..l_max."""
+    from .flatland import edge_weighted_band
+
+    if not np.any(power_per_degree[1:]):
         return 0.0
-    return edge_weighted_band(np.arange(l_max + 1), power, fraction)
+    return edge_weighted_band(np.arange(power_per_degree.size), power_per_degree, fraction)
+
+
+class DirectBand:
+    """Omega (rad / m) of the direct irradiance per pixel from |kappa| and lambda: the
+    flatland spectral estimate (flatland.spectral_band, eq. 4 with amplitudes) with this
+    map's spectrum standing for Le.
+
+    The map's harmonic power along a great circle is taken as its SH power per degree,
+    |c_l|^2 = C_l / (2 C_0) relative to a unit DC (flatland's normalisation). The estimate
+    is homogeneous of degree 1 in (kappa, lambda), so it is tabulated once per map over the
+    angle phi = atan2(lambda, |kappa|) and scaled by sqrt(kappa^2 + lambda^2). The sign of
+    kappa relative to the occluder is unknown per pixel: the larger of the two is kept.
+    Unoccluded pixels (lambda = 0: no ray hit) have no edge, only the cosine-filtered
+    environment: |kappa| times the 99 % band of |c_l|^2 |cos_l|^2.
+    """
+
+    ANGLES = 33
+
+    def __init__(self, power_per_degree: np.ndarray):
+        from .flatland import band_limit, cosine_power, spectral_band
+
+        p = np.asarray(power_per_degree, float)
+        self.be = power_band(p)
+        env = np.concatenate([[1.0], p[1:] / (2 * max(p[0], 1e-30))])
+        self.phi = np.linspace(0.0, np.pi / 2, self.ANGLES)
+        self.table = np.array([max(spectral_band(s * np.cos(f), s * np.cos(f), np.sin(f), env) for s in (1.0, -1.0))
+                               for f in self.phi])
+        cos_p = cosine_power()
+        n = min(env.size, cos_p.size)
+        self.unoccluded = band_limit(np.arange(n), env[:n] * cos_p[:n])
+
+    def __call__(self, kappa: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        g = np.interp(np.arctan2(lam, kappa), self.phi, self.table)
+        return np.where(lam > 0, np.hypot(kappa, lam) * g, kappa * self.unoccluded).astype(np.float32)
 
 
 def _norm3(v: np.ndarray) -> np.ndarray:
@@ -182,7 +231,8 @@ def _slope_buffer(buffers: dict, name: str) -> np.ndarray:
     return b
 
 
-def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: FilterSettings) -> dict[str, np.ndarray]:
+def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: FilterSettings,
+                direct_band: DirectBand) -> dict[str, np.ndarray]:
     """Omega (rad / m) per pixel for every filtered buffer."""
     from .flatland import brho_phong
 
@@ -199,9 +249,7 @@ def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: Filt
     for name, (model, dist, _) in BUFFER_BANDS.items():
         lam = slopes[dist]
         if model == "direct":
-            # Unoccluded (lambda = 0), only the environment frequencies the cosine passes
-            # survive the integral: |kappa| min(Be, Bf) (docs/fourier.md).
-            omega = np.where(lam > 0, (kappa + lam) * be + lam * settings.bf, kappa * min(be, settings.bf))
+            omega = direct_band(kappa, lam)
         elif model == "indirect":
             omega = (kappa + 2 * lam) * settings.bf
         else:

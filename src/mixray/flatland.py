@@ -159,22 +159,78 @@ def input_bands(cfg: FlatlandConfig, fraction: float = 0.99) -> dict:
     return bands
 
 
-def estimate_band(kappa: float, lam: float, be: float, bf: float, brho: float | None = None) -> float:
-    """Our bound on the band of E (see module docstring and docs/fourier.md)."""
+def support_bound(kappa: float, lam: float, be: float, bf: float, brho: float | None = None) -> float:
+    """The band of E from the supports of the sheared spectra (docs/fourier.md); what
+    eq. 17 of the supplementary computes, reported beside our estimate."""
     band = abs(kappa - lam) * be + lam * bf
     if brho is not None:
         band += abs(kappa + lam) * brho
     return float(band)
 
 
+ESTIMATE_FRACTION = 0.995
+COSINE_HARMONICS = 32
+LOBE_HARMONICS = 48
+
+
+def two_sided(one_sided: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Harmonic numbers -K..K and powers of a real function from its powers |c_k|^2, k = 0..K."""
+    p = np.asarray(one_sided, float)
+    k = np.arange(-(p.size - 1), p.size)
+    return k, p[np.abs(k)]
+
+
+def harmonic_power(values_on_circle: np.ndarray, k_max: int) -> np.ndarray:
+    """|c_k|^2, k = 0..k_max, of a function sampled on ``theta_grid`` (c_k: its Fourier
+    series coefficients, f = sum_k c_k e^{ik theta})."""
+    c = np.fft.rfft(values_on_circle) / values_on_circle.size
+    return np.abs(c[: k_max + 1]) ** 2
+
+
+def cosine_power() -> np.ndarray:
+    return harmonic_power(clamped_cosine(theta_grid()), COSINE_HARMONICS)
+
+
+def lobe_power(exponent: float) -> np.ndarray:
+    return harmonic_power(phong_lobe(theta_grid(), exponent), LOBE_HARMONICS)
+
+
+def step_power(b: np.ndarray) -> np.ndarray:
+    """|h_b|^2 of the visibility step as a 2 pi-periodic function (a half-circle square
+    wave, |h_b| = 1 / (pi b); its even harmonics, zero for exactly half a circle, are kept
+    at the same envelope so that any occluded fraction is covered); 1/4 at b = 0."""
+    return np.where(b == 0, 0.25, 1.0 / (np.pi * np.maximum(np.abs(b), 1)) ** 2)
+
+
+def spectral_band(kappa_env: float, kappa_lobe: float, lam: float, env_power: np.ndarray,
+                  lobe: np.ndarray | None = None, fraction: float = ESTIMATE_FRACTION) -> float:
+    """Our estimate of the band of E: eq. 4 with amplitudes instead of supports.
+    ...
+    """
+    a, pa = two_sided(env_power)
+    d, pd = two_sided(cosine_power())
+    c, pc = two_sided(lobe) if lobe is not None else (np.zeros(1, int), np.ones(1))
+    A, C, D = (v.reshape(s) for v, s in ((a, (-1, 1, 1)), (c, (1, -1, 1)), (d, (1, 1, -1))))
+    power = pa.reshape(-1, 1, 1) * pc.reshape(1, -1, 1) * pd.reshape(1, 1, -1) * step_power(A + C + D)
+    omega = (kappa_env - lam) * A - (kappa_lobe + lam) * C - lam * D
+    return band_limit(omega.ravel(), power.ravel(), fraction)
+
+
+def environment_power(cfg: FlatlandConfig) -> np.ndarray:
+    """|c_k|^2, k = 0..Be, of the random environment (cosine amplitude a_k: |c_k|^2 = a_k^2 / 4)."""
+    _, (k, amp2) = random_environment(cfg.be, cfg.seed)
+    return np.concatenate([[1.0], amp2 / 4])
+
+
 def analyse(cfg: FlatlandConfig) -> dict:
     _, _, freqs, power = irradiance_spectrum(cfg)
     bands = input_bands(cfg)
-    est = estimate_band(cfg.kappa, cfg.lam, bands["Be"], bands["Bf"], bands.get("Brho"))
+    lobe = lobe_power(cfg.exponent) if cfg.exponent is not None else None
     return {
         "config": {**asdict(cfg), "lambda": cfg.lam}, "input_bands": bands,
         "measured_b95": band_limit(freqs, power, 0.95), "measured_b99": band_limit(freqs, power, 0.99),
-        "estimate": est,
+        "estimate": spectral_band(cfg.kappa, cfg.kappa, cfg.lam, environment_power(cfg), lobe),
+        "support_bound": support_bound(cfg.kappa, cfg.lam, bands["Be"], bands["Bf"], bands.get("Brho")),
     }
 
 
@@ -211,6 +267,7 @@ def sweep(n: int = 500, seed: int = 0, progress=None) -> dict:
     for cfg in (progress(random_configs(n, seed)) if progress else random_configs(n, seed)):
         results.append(analyse(cfg))
     ratios = np.array([r["estimate"] / r["measured_b99"] for r in results])
+    support = np.array([r["support_bound"] / r["measured_b99"] for r in results])
     glossy = np.array([r["config"]["exponent"] is not None for r in results])
     return {
         "n": n, "seed": seed, "window_band": window,
@@ -219,6 +276,8 @@ def sweep(n: int = 500, seed: int = 0, progress=None) -> dict:
         "median_ratio_diffuse": float(np.median(ratios[~glossy])),
         "median_ratio_glossy": float(np.median(ratios[glossy])),
         "min_ratio": float(ratios.min()), "max_ratio": float(ratios.max()),
+        "support_bound_violations": int(sum(r["support_bound"] + window < r["measured_b99"] for r in results)),
+        "support_bound_median_ratio": float(np.median(support)),
         "results": results,
     }
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from .composite import composite, estimate_exposure
 from .envmap import EnvSampler
-from .filter import AxisAlignedFilter, FilterSettings, environment_band, pixel_bands
+from .filter import AxisAlignedFilter, DirectBand, FilterSettings, environment_power, pixel_bands
 from .realworld import RealWorldMap, Surface
 from .scene import Scene
 from .tracer import TraceSettings, trace
@@ -60,7 +60,8 @@ class Renderer:
             # "fresh": independent samples from the continuous density (the paper's baseline).
             self.env = self.table if env_source == "table" else self.sampler
         with timed(self.setup_timings, "environment_band"):
-            self.env_band = environment_band(scene.environment.radiance)
+            self.direct_band = DirectBand(environment_power(scene.environment.radiance))
+            self.env_band = self.direct_band.be
         self.filter = AxisAlignedFilter(scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3], FilterSettings())
         with timed(self.setup_timings, "virtual_scene"):
             self.virtual = VirtualScene(scene.objects)
@@ -76,7 +77,8 @@ class Renderer:
 
     def filter_buffers(self, buffers: dict) -> tuple[dict, dict]:
         """Bandwidth + filter stage: (filtered irradiance buffers, band / sigma AOVs)."""
-        bands = pixel_bands(buffers, self.env_band, self.scene.capture.cam_to_world[:3, 3], self.filter.settings)
+        bands = pixel_bands(buffers, self.env_band, self.scene.capture.cam_to_world[:3, 3], self.filter.settings,
+                            self.direct_band)
         return self.filter(buffers, bands)
 
     def render(self, seed: int | None = None, filtered: bool = True, aa: int | None = None,

@@ -29,6 +29,8 @@ from .capture import camera_rays
 
 SEED_PRIMARY = 0x5EED_0001
 SEED_SECONDARY = 0x5EED_0002
+SEED_STRATA = 0x5EED_0003
+TILE_PX = 4  # interleaved sampling: a 4 x 4 pixel tile splits each stratum 16 ways
 
 
 @dataclass
@@ -50,6 +52,44 @@ def _rng(size: int, seed: int, stream: int):
 
     state = mi.UInt64((int(seed) * 0x9E3779B97F4A7C15 + stream) % 2**64)
     return mi.PCG32(size, initstate=state, initseq=mi.UInt64(dr.arange(mi.UInt32, size)))
+
+
+def interleaved_strata(pixel, sample, n_samples: int, width: int, seed: int, rng):
+    """Stratified numbers (u_env, u1, u2) on [0, 1) for each secondary sample, interleaved
+    over pixel tiles (Keller & Heidrich 2001, interleaved sampling).
+
+    A pixel's ``n_samples`` samples take one stratum each, s = (sample + r_pixel) mod S; the
+    16 pixels of a 4 x 4 tile take one sub-stratum each of every stratum, t = (tile slot +
+    o_tile) mod 16, so a tile holds 16 S distinct strata and a filter over it averages a
+    stratified estimate, while the pixel alone is stratified S ways. r_pixel and o_tile are
+    uniform per frame, so every sample is uniform on [0, 1) and each pixel stays unbiased.
+    u_env is 1D (the table's CDF order); (u1, u2) is a k x k grid of strata split 4 x 4 when
+    S = k^2 (otherwise u1 alone is stratified).
+    ``sample`` must interleave the anti-aliasing index (sample = secondary * aa + primary),
+    so that one primary sample's secondaries spread over all of the CDF.
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    tiles = TILE_PX * TILE_PX
+    row = pixel // width
+    col = pixel - row * width
+    tile = (row // TILE_PX) * ((width + TILE_PX - 1) // TILE_PX) + col // TILE_PX
+    # One number per pixel and per tile (a hash: PCG32 offsets each lane's stream).
+    key = (int(seed) * 0x9E3779B9 + SEED_STRATA) % 2**32
+    r_pixel = mi.UInt32(mi.sample_tea_float32(mi.UInt32(pixel), mi.UInt32(key)) * n_samples)
+    o_tile = mi.UInt32(mi.sample_tea_float32(mi.UInt32(tile), mi.UInt32(key ^ 0x7F4A7C15)) * tiles)
+    s = (sample + dr.minimum(r_pixel, n_samples - 1)) % n_samples
+    t = ((row % TILE_PX) * TILE_PX + col % TILE_PX + dr.minimum(o_tile, tiles - 1)) % tiles
+    u_env = (mi.Float(s) + (mi.Float(t) + rng.next_float32()) / tiles) / n_samples
+    k = int(round(np.sqrt(n_samples)))
+    if k * k == n_samples:
+        u1 = (mi.Float(s % k) + (mi.Float(t % TILE_PX) + rng.next_float32()) / TILE_PX) / k
+        u2 = (mi.Float(s // k) + (mi.Float(t // TILE_PX) + rng.next_float32()) / TILE_PX) / k
+    else:
+        u1, u2 = u_env, rng.next_float32()
+    one = 1.0 - 2.0**-24  # float rounding could reach 1
+    return dr.minimum(u_env, one), dr.minimum(u1, one), dr.minimum(u2, one)
 
 
 def subpixel_positions(pixel, sub, aa: int, width: int, rng):
@@ -112,8 +152,9 @@ def phong_lobe(wo, n, wi, exponent):
     return dr.power(dr.maximum(dr.dot(r, wi), 0.0), exponent), r
 
 
-def sample_brdf(wo, n, exponent, lobe_prob, rng):
-    """sample_BRDF: cosine hemisphere, or with probability ``lobe_prob`` the Phong lobe
+def sample_brdf(wo, n, exponent, lobe_prob, u1, u2, rng):
+    """sample_BRDF from the numbers (u1, u2): cosine hemisphere, or with probability
+    ``lobe_prob`` (chosen by a number of ``rng``) the Phong lobe
     (``lobe_prob=None``: a scene without glossy surfaces, cosine only).
 
     Returns (direction, mixture pdf per steradian, cos(theta) with the normal).
@@ -122,7 +163,6 @@ def sample_brdf(wo, n, exponent, lobe_prob, rng):
     import mitsuba as mi
 
     u_choice = rng.next_float32() if lobe_prob is not None else None
-    u1, u2 = rng.next_float32(), rng.next_float32()
     d_cos = mi.Frame3f(n).to_world(mi.warp.square_to_cosine_hemisphere(mi.Point2f(u1, u2)))
     if lobe_prob is None:
         cos_theta = dr.dot(n, d_cos)
@@ -160,9 +200,12 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
     is_real, pos, n, wo = p["is_real"], p["pos"], p["n"], p["wo"]
     origin = _offset(pos, n, p["dist"])
     zero = mi.Color3f(0.0)
-    d_env, l_env, pdf_env = env.draw(rng)  # line 15-16: get_importance_sample, L_env
+    n_per_pixel = settings.aa * settings.secondary
+    u_env, u1, u2 = interleaved_strata(parent // settings.aa, (lane % settings.secondary) * settings.aa + parent % settings.aa,
+                                       n_per_pixel, realmap.width, settings.seed, rng)
+    d_env, l_env, pdf_env = env.draw(rng, u_env)  # line 15-16: get_importance_sample, L_env
     lobe_prob = dr.select(p["glossy"], settings.lobe_probability, 0.0) if glossy_scene else None
-    wi, pdf_i, cos_i = sample_brdf(wo, n, p.get("exponent"), lobe_prob, rng)  # line 27
+    wi, pdf_i, cos_i = sample_brdf(wo, n, p.get("exponent"), lobe_prob, u1, u2, rng)  # line 27
     env_secondary = env.draw(rng)  # shades a virtual indirect hit (line 28)
     # Materialise what every ray cast below reads, so that no cast recomputes it.
     dr.eval(p, origin, d_env, l_env, pdf_env, wi, pdf_i, cos_i, env_secondary)
