@@ -178,10 +178,10 @@ class EnvSampler:
         u_texel = (mi.Float(dr.arange(mi.UInt32, size)) + rng.next_float32()) / size
         d, radiance, pdf = self.sample(dr.minimum(u_texel, 1 - 2**-24), rng.next_float32(), rng.next_float32())
         dr.eval(d, radiance, pdf)
-        return EnvTable(d, radiance, pdf, size)
+        return EnvTable(d, radiance, pdf, size, self)
 
-    def eval(self, d_world):
-        """Radiance (env units) seen along world directions (nearest texel)."""
+    def _texel(self, d_world):
+        """Texel index and sin(theta) along world directions (nearest texel)."""
         import drjit as dr
         import mitsuba as mi
 
@@ -192,7 +192,24 @@ class EnvSampler:
         phi = dr.atan2(d.x, d.z)
         col = dr.clip(mi.Int32(dr.floor((phi / (2 * np.pi) + 0.5) * self.width)), 0, self.width - 1)
         row = dr.clip(mi.Int32(dr.floor(theta / np.pi * self.height)), 0, self.height - 1)
-        return dr.gather(mi.Color3f, self.texels, mi.UInt32(row * self.width + col))
+        return mi.UInt32(row * self.width + col), dr.maximum(dr.sin(theta), 1e-7)
+
+    def eval(self, d_world):
+        """Radiance (env units) seen along world directions (nearest texel)."""
+        import mitsuba as mi
+        import drjit as dr
+
+        index, _ = self._texel(d_world)
+        return dr.gather(mi.Color3f, self.texels, index)
+
+    def lookup(self, d_world):
+        """(radiance (env units), pdf per steradian of ``sample``) along world directions."""
+        import mitsuba as mi
+        import drjit as dr
+
+        index, sin_theta = self._texel(d_world)
+        pmf = self.distribution.eval_pmf_normalized(index)
+        return dr.gather(mi.Color3f, self.texels, index), pmf * (self.width * self.height) / (2.0 * np.pi * np.pi * sin_theta)
 
 
 @dataclass
@@ -203,6 +220,11 @@ class EnvTable:
     radiance: object  # mi.Color3f, env units
     pdf: object  # mi.Float, 1/sr
     size: int
+    density: "EnvSampler"  # the continuous density the entries were drawn from
+
+    def lookup(self, d_world):
+        """(radiance, pdf per steradian) of the density the table approximates (for MIS)."""
+        return self.density.lookup(d_world)
 
     def to_numpy(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(directions N x 3, radiance N x 3, pdf N) as NumPy arrays."""

@@ -44,16 +44,34 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# buffer -> (band model, occluder-slope buffer, surface kind)
+# filtered quantity -> (band model, occluder-slope buffer, surface kind)
 BUFFER_BANDS = {
     "E_dir_r": ("direct", "lambda_dir_r_max", "real"),
-    "E_dir_rv": ("direct", "lambda_dir_max", "real"),
+    "dE_dir": ("direct", "lambda_dir_virtual_max", "real"),
     "E_ind_r": ("indirect", "lambda_ind_r_max", "real"),
-    "E_ind_rv": ("indirect", "lambda_ind_max", "real"),
+    "dE_ind": ("indirect", "lambda_ind_virtual_max", "real"),
     "E_dir_v": ("direct", "lambda_dir_max", "virtual"),
     "E_ind_v": ("indirect", "lambda_ind_max", "virtual"),
     "L_glossy": ("glossy", "dist_dir_min", "virtual"),
 }
+# The real-surface effect of the virtual objects, E_r - E_rv per sample: what they alone
+# block (direct), or block and add (indirect). Filtered on its own band, it gives
+# E_rv = E_r - dE after filtering.
+DIFFERENCES = {"dE_dir": ("E_dir_r", "E_dir_rv"), "dE_ind": ("E_ind_r", "E_ind_rv")}
+
+
+def filter_inputs(buffers: dict) -> dict:
+    """The BUFFER_BANDS quantities from the tracer's buffers."""
+    out = {k: buffers[k] for k in BUFFER_BANDS if k not in DIFFERENCES}
+    out.update({d: buffers[a] - buffers[b] for d, (a, b) in DIFFERENCES.items()})
+    return out
+
+
+def filter_outputs(filtered: dict) -> dict:
+    """Filtered irradiance buffers (the tracer's names) from the filtered quantities."""
+    out = {k: v for k, v in filtered.items() if k not in DIFFERENCES}
+    out.update({b: filtered[a] - filtered[d] for d, (a, b) in DIFFERENCES.items()})
+    return out
 
 
 @dataclass
@@ -62,6 +80,8 @@ class FilterSettings:
     max_radius_px: int = 12
     radius_in_sigmas: float = 2.5
     normal_cos: float = math.cos(math.radians(20.0))
+    normal_width: float = 0.3  # k: the normal kernel's standard deviation is k / B_n (rad)
+    normal_width_glossy: float = 0.7
     depth_tolerance: float = 0.05  # relative
     bf: float = 2.0  # clamped cosine, flatland.bf_cosine()
 
@@ -231,19 +251,24 @@ def _slope_buffer(buffers: dict, name: str) -> np.ndarray:
     return b
 
 
+def lobe_band(exponents: np.ndarray) -> np.ndarray:
+    """Brho (rad^-1) per pixel from the Phong exponent (0 where not glossy)."""
+    from .flatland import brho_phong
+
+    brho = np.zeros_like(exponents)
+    for n in np.unique(exponents[exponents > 0]):
+        brho[exponents == n] = brho_phong(float(n))
+    return brho
+
+
 def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: FilterSettings,
                 direct_band: DirectBand) -> dict[str, np.ndarray]:
     """Omega (rad / m) per pixel for every filtered buffer."""
-    from .flatland import brho_phong
-
     pos, nrm = buffers["position"], buffers["normal"]
     kind_real = buffers["M"] >= 0.5
     kappa = curvature(pos, nrm, kind_real)
     d_cam = _norm3(pos - camera_pos)
-    exps = buffers["phong_exponent"]
-    brho = np.zeros_like(exps)
-    for n in np.unique(exps[exps > 0]):
-        brho[exps == n] = brho_phong(float(n))
+    brho = lobe_band(buffers["phong_exponent"])
     bands = {}
     slopes = {d: occluder_slope(_slope_buffer(buffers, d)) for d in {v[1] for v in BUFFER_BANDS.values()}}
     for name, (model, dist, _) in BUFFER_BANDS.items():
@@ -255,14 +280,18 @@ def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: Filt
         else:
             omega = (kappa + lam) * be + (kappa + lam + 1.0 / np.maximum(d_cam, 1e-3)) * brho + lam * settings.bf
         bands[name] = omega.astype(np.float32)
-    # The composite uses the matte E_rv / E_r. Both come from the same rays, so their noise
-    # largely cancels in the ratio, but only if one kernel filters both: each pair takes the
-    # higher of its two bands (the narrower filter, conservative for both). Measured on the
-    # eval scenes, composite RMSE 0.0066 -> 0.0064 (desk), 0.021 -> 0.014 (sun).
-    for real_only, real_virtual in (("E_dir_r", "E_dir_rv"), ("E_ind_r", "E_ind_rv")):
-        paired = np.maximum(bands[real_only], bands[real_virtual])
-        bands[real_only], bands[real_virtual] = paired, paired
     return bands
+
+
+def normal_bands(buffers: dict, direct_band: DirectBand, settings: FilterSettings) -> dict[str, np.ndarray | float]:
+    """Band (rad^-1) of each filtered quantity as a function of the normal's direction: how
+    fast it changes when a neighbour's normal turns (the kappa term of the flatland bound,
+    for a normal that jumps rather than bends, e.g. across depth-sensor quantisation steps).
+    Direct: the cosine-filtered environment (``DirectBand.unoccluded``: 2 for
+    brown_photostudio_06, 4 for quarry_01's sun); indirect: Bf; glossy: Brho(n)."""
+    brho = lobe_band(buffers["phong_exponent"])
+    per_model = {"direct": direct_band.unoccluded, "indirect": settings.bf, "glossy": brho}
+    return {name: per_model[model] for name, (model, _, _) in BUFFER_BANDS.items()}
 
 
 class AxisAlignedFilter:
@@ -284,8 +313,9 @@ class AxisAlignedFilter:
         return {k: np.minimum(s.width_factor / np.maximum(b, 1e-6) / np.maximum(metres_per_px, 1e-6), cap).astype(np.float32)
                 for k, b in bands.items()}
 
-    def __call__(self, buffers: dict, bands: dict) -> tuple[dict, dict]:
-        """Filtered copies of the BUFFER_BANDS buffers, and the AOVs (band, sigma_px)."""
+    def __call__(self, buffers: dict, bands: dict, angular: dict) -> tuple[dict, dict]:
+        """Filtered irradiance buffers (E_dir_r, E_dir_rv, ..., L_glossy), and the AOVs (band
+        and sigma_px of each BUFFER_BANDS quantity)."""
         import drjit as dr
         import mitsuba as mi
 
@@ -296,11 +326,14 @@ class AxisAlignedFilter:
         flat = lambda a: mi.Float(np.ascontiguousarray(a, np.float32).ravel())  # noqa: E731
         pos = mi.Point3f(*(flat(buffers["position"][..., i]) for i in range(3)))
         nrm = mi.Vector3f(*(flat(buffers["normal"][..., i]) for i in range(3)))
-        values = {k: [flat(buffers[k][..., c]) for c in range(3)] for k in BUFFER_BANDS}
-        # One Gaussian per distinct band array (paired buffers share theirs): 1 / (2 sigma^2), m^-2.
-        inv2var = {}
-        for k in BUFFER_BANDS:
-            inv2var.setdefault(id(bands[k]), flat(0.5 / np.maximum(sig_px[k] * metres_per_px, 1e-9) ** 2))
+        values = {k: [flat(v[..., c]) for c in range(3)] for k, v in filter_inputs(buffers).items()}
+        # Per quantity and pixel, the weight is exp(-d^2 / (2 sigma^2) - f (1 - n_i . n_j)): a
+        # Gaussian in world distance d (m) and, with f = (B_n / k)^2, about one in the angle
+        # between the normals (1 - cos = angle^2 / 2) of standard deviation k / B_n (rad).
+        inv2var = {k: flat(0.5 / np.maximum(sig_px[k] * metres_per_px, 1e-9) ** 2) for k in BUFFER_BANDS}
+        width = {k: s.normal_width_glossy if BUFFER_BANDS[k][0] == "glossy" else s.normal_width for k in BUFFER_BANDS}
+        falloff = {k: flat(np.broadcast_to((np.asarray(angular[k], np.float32) / width[k]) ** 2, (h, w)))
+                   for k in BUFFER_BANDS}
         m = buffers["M"].ravel()
         kind_code = np.where(m >= 0.5, 2, 1)  # 1: real-kind pixel, 2: virtual-kind pixel
         # Real buffers are filtered over the pixels holding real samples, virtual ones over
@@ -314,20 +347,19 @@ class AxisAlignedFilter:
             code = mi.Int32(np.where(holds, kind_code, 0).astype(np.int32))
             sigma = np.max(np.stack([sig_px[k].ravel()[lanes] for k in names]), axis=0)
             taps = mi.Int32(np.minimum(np.ceil(s.radius_in_sigmas * sigma), s.max_radius_px).astype(np.int32))
-            groups = {id(bands[k]): inv2var[id(bands[k])] for k in names}
-            weight_of = [list(groups).index(id(bands[k])) for k in names]
+            kernels = [(inv2var[k], falloff[k]) for k in names]
             for axis in (0, 1):
-                values = self._pass(values, names, weight_of, list(groups.values()), mi.Int32(lanes.astype(np.int32)),
-                                    code, taps, pos, nrm, axis, w, h)
+                values = self._pass(values, names, kernels, mi.Int32(lanes.astype(np.int32)), code, taps, pos, nrm, axis, w, h)
         dr.eval(values)
-        filtered = {k: np.stack([np.asarray(v, np.float32) for v in values[k]], -1).reshape(h, w, 3) for k in BUFFER_BANDS}
+        filtered = filter_outputs({k: np.stack([np.asarray(v, np.float32) for v in values[k]], -1).reshape(h, w, 3)
+                                   for k in BUFFER_BANDS})
         aovs = {**{f"band_{k}": bands[k] for k in BUFFER_BANDS}, **{f"sigma_px_{k}": sig_px[k] for k in BUFFER_BANDS}}
         return filtered, aovs
 
-    def _pass(self, values, names, weight_of, inv2var, lanes, code, taps, pos, nrm, axis, width, height):
+    def _pass(self, values, names, kernels, lanes, code, taps, pos, nrm, axis, width, height):
         """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels
-        ``lanes``; ``names[i]`` uses Gaussian ``inv2var[weight_of[i]]``. Returns full-size
-        arrays with those pixels replaced."""
+        ``lanes``; ``names[i]`` uses the kernel ``kernels[i]`` = (1 / (2 sigma^2) in m^-2, normal
+        falloff f), per pixel. Returns full-size arrays with those pixels replaced."""
         import drjit as dr
         import mitsuba as mi
 
@@ -339,7 +371,7 @@ class AxisAlignedFilter:
         nrm_i = dr.gather(mi.Vector3f, nrm, lanes)
         code_i = dr.gather(mi.Int32, code, lanes)
         depth_i = dr.norm(pos_i - cam)
-        a_i = [dr.gather(mi.Float, a, lanes) for a in inv2var]
+        kernels_i = [(dr.gather(mi.Float, a, lanes), dr.gather(mi.Float, f, lanes)) for a, f in kernels]
 
         def cond(k, *acc):
             return k <= taps
@@ -349,14 +381,16 @@ class AxisAlignedFilter:
             inside = (c >= 0) & (c < extent)
             j = mi.UInt32(dr.select(inside, lanes + k * step, lanes))
             ok = inside & (dr.gather(mi.Int32, code, j, inside) == code_i)
-            ok &= dr.dot(dr.gather(mi.Vector3f, nrm, j, ok), nrm_i) >= s.normal_cos
+            cos_ij = dr.dot(dr.gather(mi.Vector3f, nrm, j, ok), nrm_i)
+            ok &= cos_ij >= s.normal_cos
             pos_j = dr.gather(mi.Point3f, pos, j, ok)
             ok &= dr.abs(dr.norm(pos_j - cam) - depth_i) <= s.depth_tolerance * depth_i
             d2 = dr.squared_norm(pos_j - pos_i)
-            weights = [dr.select(ok, dr.exp(-d2 * a), 0.0) for a in a_i]
+            turn = 1.0 - cos_ij
             acc = list(acc)
             for g, name in enumerate(names):
-                wgt = weights[weight_of[g]]
+                a, f = kernels_i[g]
+                wgt = dr.select(ok, dr.exp(-d2 * a - f * turn), 0.0)
                 for ch in range(3):
                     acc[4 * g + ch] = acc[4 * g + ch] + wgt * dr.gather(mi.Float, values[name][ch], j, ok)
                 acc[4 * g + 3] = acc[4 * g + 3] + wgt

@@ -174,9 +174,15 @@ def sample_brdf(wo, n, exponent, lobe_prob, u1, u2, rng):
     d_lobe = mi.Frame3f(r).to_world(mi.Vector3f(sin_alpha * dr.cos(phi), sin_alpha * dr.sin(phi), cos_alpha))
     wi = dr.normalize(dr.select(u_choice < lobe_prob, d_lobe, d_cos))
     cos_theta = dr.dot(n, wi)
+    return wi, brdf_pdf(wo, n, wi, exponent, lobe_prob), cos_theta
+
+
+def brdf_pdf(wo, n, wi, exponent, lobe_prob):
+    """Solid-angle pdf of ``sample_brdf``'s mixture (cosine hemisphere + Phong lobe) at wi."""
+    import drjit as dr
+
     lobe, _ = phong_lobe(wo, n, wi, exponent)
-    pdf = (1 - lobe_prob) * dr.maximum(cos_theta, 0.0) / np.pi + lobe_prob * (exponent + 1) / (2 * np.pi) * lobe
-    return wi, pdf, cos_theta
+    return (1 - lobe_prob) * dr.maximum(dr.dot(n, wi), 0.0) / np.pi + lobe_prob * (exponent + 1) / (2 * np.pi) * lobe
 
 
 def phong_specular(k_s, exponent, lobe):
@@ -227,6 +233,8 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
         dist_dir_r=dr.select(lit, hit_dist_r, dr.inf),
         lambda_dir=occluder_slope(cos_env, dr.minimum(hit_dist_v, hit_dist_r), lit),
         lambda_dir_r=occluder_slope(cos_env, hit_dist_r, lit),
+        # Rays that the virtual objects alone block: the only ones where E_rv and E_r differ.
+        lambda_dir_virtual=occluder_slope(cos_env, hit_dist_v, unoccluded_r),
     )
 
     # --- Indirect illumination (lines 26-40)
@@ -245,12 +253,34 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
     out["dist_ind_r"] = dr.select(valid, hit_dist_r, dr.inf)
     out["lambda_ind"] = occluder_slope(cos_i, dr.minimum(hit_dist_v, hit_dist_r), valid)
     out["lambda_ind_r"] = occluder_slope(cos_i, hit_dist_r, valid)
-    if glossy_scene:  # Phong-lobe radiance, direct + indirect
-        lobe_env, _ = phong_lobe(wo, n, d_env, p["exponent"])
-        lobe_i, _ = phong_lobe(wo, n, wi, p["exponent"])
-        out["glossy"] = dr.select(p["glossy"], phong_specular(p["k_s"], p["exponent"], 1.0) * (
-            dr.select(unoccluded_rv, lobe_env, 0.0) * e_sample + lobe_i * l_ind_rv * weight), zero)
+    out["lambda_ind_virtual"] = occluder_slope(cos_i, hit_dist_v, valid & nearest_virtual)
+    if glossy_scene:
+        out["glossy"] = glossy_radiance(p, env, d_env, l_env, pdf_env, cos_env, unoccluded_rv, wi, pdf_i, cos_i,
+                                        valid, l_ind_rv, ~dr.isfinite(hit_dist_v) & ~hit_r, lobe_prob)
     return out
+
+
+def glossy_radiance(p, env, d_env, l_env, pdf_env, cos_env, unoccluded_env, wi, pdf_i, cos_i, valid, l_ind, escaped,
+                    lobe_prob):
+    """Phong-lobe radiance of a glossy virtual surface (env units), one sample of each
+    strategy. Environment light is reached both by the table sample and by the BRDF sample
+    when it escapes, combined by multiple importance sampling (balance heuristic; the
+    table's density is the continuous one it was drawn from), so that a sharp lobe no
+    longer rests on the few table entries that fall inside it; bounce light (a hit) comes
+    from the BRDF sample alone."""
+    import drjit as dr
+    import mitsuba as mi
+
+    wo, n, exponent = p["wo"], p["n"], p["exponent"]
+    lobe_env, _ = phong_lobe(wo, n, d_env, exponent)
+    lobe_i, _ = phong_lobe(wo, n, wi, exponent)
+    pdf_brdf_env = brdf_pdf(wo, n, d_env, exponent, lobe_prob)
+    l_env_i, pdf_env_i = env.lookup(wi)
+    cos_e = dr.maximum(cos_env, 0.0)
+    via_table = dr.select(unoccluded_env, lobe_env * cos_e / (pdf_env + pdf_brdf_env), 0.0) * l_env
+    via_brdf = lobe_i * dr.select(valid, cos_i, 0.0) * (
+        dr.select(escaped, 1.0 / dr.maximum(pdf_env_i + pdf_i, 1e-20), 0.0) * l_env_i + l_ind / dr.maximum(pdf_i, 1e-20))
+    return dr.select(p["glossy"], phong_specular(p["k_s"], exponent, 1.0) * (via_table + via_brdf), mi.Color3f(0.0))
 
 
 def occluder_slope(cos_theta, hit_dist, active):
