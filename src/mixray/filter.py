@@ -77,8 +77,8 @@ def filter_outputs(filtered: dict) -> dict:
 @dataclass
 class FilterSettings:
     width_factor: float = 3.0  # c in sigma = c / Omega
-    max_radius_px: int = 12
-    radius_in_sigmas: float = 2.5
+    max_radius_px: int = 10
+    radius_in_sigmas: float = 2.0
     normal_cos: float = math.cos(math.radians(20.0))
     normal_width: float = 0.3  # k: the normal kernel's standard deviation is k / B_n (rad)
     normal_width_glossy: float = 0.7
@@ -294,6 +294,27 @@ def normal_bands(buffers: dict, direct_band: DirectBand, settings: FilterSetting
     return {name: per_model[model] for name, (model, _, _) in BUFFER_BANDS.items()}
 
 
+NORMAL_BITS = 10
+
+
+def pack_normals(normal: np.ndarray) -> np.ndarray:
+    """Unit normals (..., 3) as one uint32 each, 10 bits per component (steps of 0.002, far
+    below the normal tolerance): one gather per neighbour instead of three."""
+    q = np.clip(np.rint((np.asarray(normal, np.float32) + 1.0) * (0.5 * (2**NORMAL_BITS - 1))), 0, 2**NORMAL_BITS - 1)
+    q = q.astype(np.uint32)
+    return q[..., 0] | (q[..., 1] << NORMAL_BITS) | (q[..., 2] << (2 * NORMAL_BITS))
+
+
+def unpack_normals(packed):
+    """Dr.Jit inverse of ``pack_normals`` (not renormalised: |n| is within 0.3 % of 1)."""
+    import mitsuba as mi
+
+    mask = 2**NORMAL_BITS - 1
+    scale = 2.0 / mask
+    return mi.Vector3f(mi.Float(packed & mask) * scale - 1.0, mi.Float((packed >> NORMAL_BITS) & mask) * scale - 1.0,
+                       mi.Float((packed >> (2 * NORMAL_BITS)) & mask) * scale - 1.0)
+
+
 class AxisAlignedFilter:
     """The separable screen-space passes as Dr.Jit kernels (same code on CPU and GPU)."""
 
@@ -324,18 +345,18 @@ class AxisAlignedFilter:
         metres_per_px = self.metres_per_px(buffers)
         sig_px = self.sigmas_px(bands, metres_per_px)
         flat = lambda a: mi.Float(np.ascontiguousarray(a, np.float32).ravel())  # noqa: E731
-        pos = mi.Point3f(*(flat(buffers["position"][..., i]) for i in range(3)))
-        nrm = mi.Vector3f(*(flat(buffers["normal"][..., i]) for i in range(3)))
+        depth = _norm3(buffers["position"] - self.camera_pos)
+        nrm = mi.UInt32(pack_normals(buffers["normal"]).ravel())
         values = {k: [flat(v[..., c]) for c in range(3)] for k, v in filter_inputs(buffers).items()}
         # Per quantity and pixel, the weight is exp(-d^2 / (2 sigma^2) - f (1 - n_i . n_j)): a
         # Gaussian in world distance d (m) and, with f = (B_n / k)^2, about one in the angle
         # between the normals (1 - cos = angle^2 / 2) of standard deviation k / B_n (rad).
         inv2var = {k: flat(0.5 / np.maximum(sig_px[k] * metres_per_px, 1e-9) ** 2) for k in BUFFER_BANDS}
         width = {k: s.normal_width_glossy if BUFFER_BANDS[k][0] == "glossy" else s.normal_width for k in BUFFER_BANDS}
-        falloff = {k: flat(np.broadcast_to((np.asarray(angular[k], np.float32) / width[k]) ** 2, (h, w)))
-                   for k in BUFFER_BANDS}
+        falloff = {k: float((angular[k] / width[k]) ** 2) if np.isscalar(angular[k])
+                   else flat((np.asarray(angular[k], np.float32) / width[k]) ** 2) for k in BUFFER_BANDS}
         m = buffers["M"].ravel()
-        kind_code = np.where(m >= 0.5, 2, 1)  # 1: real-kind pixel, 2: virtual-kind pixel
+        kind_sign = np.where(m >= 0.5, 1.0, -1.0)  # real-kind pixels +depth, virtual-kind -depth
         # Real buffers are filtered over the pixels holding real samples, virtual ones over
         # those holding virtual samples: each pixel runs only the groups it needs.
         for kind, holds in (("real", m > 0), ("virtual", m < 1)):
@@ -343,35 +364,41 @@ class AxisAlignedFilter:
             lanes = np.flatnonzero(holds)
             if lanes.size == 0:
                 continue
-            # A neighbour qualifies if it holds this kind's samples and is of the same kind.
-            code = mi.Int32(np.where(holds, kind_code, 0).astype(np.int32))
+            # One number tells a neighbour's kind and depth: signed depth, NaN where the
+            # pixel holds no sample of this kind (it fails every comparison).
+            key = flat(np.where(holds, kind_sign * depth.ravel(), np.nan))
             sigma = np.max(np.stack([sig_px[k].ravel()[lanes] for k in names]), axis=0)
             taps = mi.Int32(np.minimum(np.ceil(s.radius_in_sigmas * sigma), s.max_radius_px).astype(np.int32))
             kernels = [(inv2var[k], falloff[k]) for k in names]
+            centre = mi.Int32(lanes.astype(np.int32))
+            step_m = dr.gather(mi.Float, flat(metres_per_px), centre)
             for axis in (0, 1):
-                values = self._pass(values, names, kernels, mi.Int32(lanes.astype(np.int32)), code, taps, pos, nrm, axis, w, h)
+                values = self._pass(values, names, kernels, centre, key, step_m, taps, nrm, axis, w, h)
         dr.eval(values)
         filtered = filter_outputs({k: np.stack([np.asarray(v, np.float32) for v in values[k]], -1).reshape(h, w, 3)
                                    for k in BUFFER_BANDS})
         aovs = {**{f"band_{k}": bands[k] for k in BUFFER_BANDS}, **{f"sigma_px_{k}": sig_px[k] for k in BUFFER_BANDS}}
         return filtered, aovs
 
-    def _pass(self, values, names, kernels, lanes, code, taps, pos, nrm, axis, width, height):
+    def _pass(self, values, names, kernels, lanes, key, step_m, taps, nrm, axis, width, height):
         """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels
         ``lanes``; ``names[i]`` uses the kernel ``kernels[i]`` = (1 / (2 sigma^2) in m^-2, normal
-        falloff f), per pixel. Returns full-size arrays with those pixels replaced."""
+        falloff f), per pixel or constant. ``key``: signed depth (m) per pixel, NaN where not
+        filterable; ``step_m``: the centre's pixel footprint (m); ``nrm``: packed normals.
+        The world distance to a neighbour k pixels away is taken as sqrt((k step)^2 + dz^2),
+        dz the depth difference: exact for a plane seen at any slant to first order, and it
+        spares gathering positions. Returns full-size arrays with the centres replaced."""
         import drjit as dr
         import mitsuba as mi
 
         s = self.settings
-        cam = mi.Point3f(*(float(c) for c in self.camera_pos))
         coord = lanes % width if axis == 0 else lanes // width
         extent, step = (width, 1) if axis == 0 else (height, width)
-        pos_i = dr.gather(mi.Point3f, pos, lanes)
-        nrm_i = dr.gather(mi.Vector3f, nrm, lanes)
-        code_i = dr.gather(mi.Int32, code, lanes)
-        depth_i = dr.norm(pos_i - cam)
-        kernels_i = [(dr.gather(mi.Float, a, lanes), dr.gather(mi.Float, f, lanes)) for a, f in kernels]
+        key_i = dr.gather(mi.Float, key, lanes)
+        nrm_i = unpack_normals(dr.gather(mi.UInt32, nrm, lanes))
+        tolerance = s.depth_tolerance * dr.abs(key_i)
+        kernels_i = [(dr.gather(mi.Float, a, lanes), f if isinstance(f, float) else dr.gather(mi.Float, f, lanes))
+                     for a, f in kernels]
 
         def cond(k, *acc):
             return k <= taps
@@ -380,12 +407,12 @@ class AxisAlignedFilter:
             c = coord + k
             inside = (c >= 0) & (c < extent)
             j = mi.UInt32(dr.select(inside, lanes + k * step, lanes))
-            ok = inside & (dr.gather(mi.Int32, code, j, inside) == code_i)
-            cos_ij = dr.dot(dr.gather(mi.Vector3f, nrm, j, ok), nrm_i)
+            dz = dr.abs(dr.gather(mi.Float, key, j, inside) - key_i)
+            ok = inside & (dz <= tolerance)  # same kind, holds it, depth within tolerance
+            cos_ij = dr.dot(unpack_normals(dr.gather(mi.UInt32, nrm, j, ok)), nrm_i)
             ok &= cos_ij >= s.normal_cos
-            pos_j = dr.gather(mi.Point3f, pos, j, ok)
-            ok &= dr.abs(dr.norm(pos_j - cam) - depth_i) <= s.depth_tolerance * depth_i
-            d2 = dr.squared_norm(pos_j - pos_i)
+            lateral = mi.Float(k) * step_m
+            d2 = lateral * lateral + dz * dz
             turn = 1.0 - cos_ij
             acc = list(acc)
             for g, name in enumerate(names):
