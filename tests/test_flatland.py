@@ -13,6 +13,8 @@ def test_fig2_measured_band_matches_the_supplementary():
     # Supplementary Fig. 2: true bandwidth ~3 (we read it as the 95 % band); estimate above it.
     assert 2.5 < r["measured_b95"] < 4.0
     assert r["estimate"] >= r["measured_b99"]
+    # Tighter than the paper's eq. 17 (7) and than the support bound (9): amplitudes count.
+    assert r["estimate"] < fl.PAPER_FIG2["estimate"] < r["support_bound"]
     assert r["input_bands"] == {"Be": 4.0, "Bf": 2.0, "Brho": 10.0}
 
 
@@ -20,6 +22,17 @@ def test_fig2_measured_band_matches_the_supplementary():
 def test_estimate_is_conservative(cfg):
     r = fl.analyse(cfg)
     assert not fl.is_violation(r, fl.window_band()), r
+
+
+def test_spectral_band_of_lone_lines():
+    """Eq. 4 with amplitudes: with lambda = 0 every term sits at Omega = kappa a - kappa c,
+    so an environment of one harmonic a = 2 (diffuse: c = 0) puts all of E's non-DC power
+    at 2 kappa, whatever the step and cosine harmonics that carry it."""
+    env = np.array([1.0, 0.0, 0.04])  # DC and a = 2
+    assert fl.spectral_band(0.5, 0.5, 0.0, env, fraction=0.5) == pytest.approx(1.0)
+    # Homogeneous of degree 1 in (kappa, lambda).
+    b1 = fl.spectral_band(0.3, 0.3, 0.8, env)
+    assert fl.spectral_band(0.6, 0.6, 1.6, env) == pytest.approx(2 * b1)
 
 
 def test_band_rule():

@@ -50,7 +50,8 @@ def _rng(size: int, seed: int, stream: int):
     import mitsuba as mi
     import drjit as dr
 
-    state = mi.UInt64((int(seed) * 0x9E3779B97F4A7C15 + stream) % 2**64)
+    # Opaque: a literal seed would be compiled into the kernel, one compilation per seed.
+    state = dr.opaque(mi.UInt64, (int(seed) * 0x9E3779B97F4A7C15 + stream) % 2**64)
     return mi.PCG32(size, initstate=state, initseq=mi.UInt64(dr.arange(mi.UInt32, size)))
 
 
@@ -77,8 +78,8 @@ def interleaved_strata(pixel, sample, n_samples: int, width: int, seed: int, rng
     tile = (row // TILE_PX) * ((width + TILE_PX - 1) // TILE_PX) + col // TILE_PX
     # One number per pixel and per tile (a hash: PCG32 offsets each lane's stream).
     key = (int(seed) * 0x9E3779B9 + SEED_STRATA) % 2**32
-    r_pixel = mi.UInt32(mi.sample_tea_float32(mi.UInt32(pixel), mi.UInt32(key)) * n_samples)
-    o_tile = mi.UInt32(mi.sample_tea_float32(mi.UInt32(tile), mi.UInt32(key ^ 0x7F4A7C15)) * tiles)
+    r_pixel = mi.UInt32(mi.sample_tea_float32(mi.UInt32(pixel), dr.opaque(mi.UInt32, key)) * n_samples)
+    o_tile = mi.UInt32(mi.sample_tea_float32(mi.UInt32(tile), dr.opaque(mi.UInt32, key ^ 0x7F4A7C15)) * tiles)
     s = (sample + dr.minimum(r_pixel, n_samples - 1)) % n_samples
     t = ((row % TILE_PX) * TILE_PX + col % TILE_PX + dr.minimum(o_tile, tiles - 1)) % tiles
     u_env = (mi.Float(s) + (mi.Float(t) + rng.next_float32()) / tiles) / n_samples
