@@ -8,10 +8,7 @@ import pytest
 from mixray import Renderer
 from mixray.capture import Intrinsics
 from mixray.envmap import constant_environment
-from mixray.buffers import IRRADIANCE_BUFFERS
 from mixray.filter import BUFFER_BANDS, curvature, environment_band
-
-REAL_BUFFERS = ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv")
 from mixray.scene import Scene
 from mixray.synthetic import plane_capture
 from mixray.tracer import TraceSettings
@@ -33,10 +30,10 @@ def run_filter(r, buffers):
 def test_constant_buffer_is_unchanged(plane_frame):
     r, f = plane_frame
     b = dict(f.buffers)
-    for k in IRRADIANCE_BUFFERS:
+    for k in BUFFER_BANDS:
         b[k] = np.full_like(b[k], 0.37)
     out, aovs = run_filter(r, b)
-    for k in REAL_BUFFERS:  # the real plane's buffers (dE = 0 there, so E_rv = E_r after filtering)
+    for k in ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv"):  # the real plane's buffers
         assert np.allclose(out[k], 0.37, rtol=1e-6), k
     assert set(aovs) == {f"band_{k}" for k in BUFFER_BANDS} | {f"sigma_px_{k}" for k in BUFFER_BANDS}
 
@@ -60,15 +57,14 @@ def test_nothing_leaks_across_the_real_virtual_boundary(plane_frame):
     virtual = np.zeros((h, w), bool)
     virtual[:, w // 2:] = True  # same plane, same normals: only the kind differs
     b["M"] = np.where(virtual, 0.0, 1.0).astype(np.float32)
-    values = {"E_dir_r": 1.0, "E_dir_rv": 0.25, "E_ind_r": 1.0, "E_ind_rv": 1.5}  # real side
-    for k in IRRADIANCE_BUFFERS:
-        inside = ~virtual if k in REAL_BUFFERS else virtual
-        value = np.where(inside, values.get(k, 5.0), 100.0).astype(np.float32)
+    for k, (_, _, kind) in BUFFER_BANDS.items():
+        inside = ~virtual if kind == "real" else virtual
+        value = np.where(inside, 1.0 if kind == "real" else 5.0, 100.0).astype(np.float32)
         b[k] = np.repeat(value[..., None], 3, axis=2)
     out, _ = run_filter(r, b)
-    for k in IRRADIANCE_BUFFERS:
-        inside = ~virtual if k in REAL_BUFFERS else virtual
-        assert np.allclose(out[k][inside], values.get(k, 5.0)), k
+    for k, (_, _, kind) in BUFFER_BANDS.items():
+        inside = ~virtual if kind == "real" else virtual
+        assert np.allclose(out[k][inside], 1.0 if kind == "real" else 5.0), k
 
 
 def test_curvature_of_a_sphere_is_one_over_radius():

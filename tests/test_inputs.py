@@ -135,7 +135,7 @@ def test_render_writes_every_output(tmp_path):
     names = sorted(p.name for p in out.iterdir())
     assert names == ["buffers.exr", "composite.exr", "composite.png", "filter.exr", "filter_sigma.png", "layers.exr", "report.json"]
     aovs = read_exr(str(out / "filter.exr"))
-    assert {"band_dE_dir", "sigma_px_dE_dir", "sigma_px_E_dir_r", "sigma_px_L_glossy"} <= set(aovs)
+    assert {"band_E_dir_rv", "sigma_px_E_dir_rv", "sigma_px_L_glossy"} <= set(aovs)
     import json
 
     report = json.loads((out / "report.json").read_text())

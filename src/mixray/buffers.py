@@ -36,10 +36,8 @@ BUFFER_DOCS = {
     "dist_ind_r_min": "minimum hit distance of indirect rays, real surfaces only, metres; inf = none",
     "lambda_dir_max": "max over direct rays of cos^2(theta) / hit distance, real + virtual occluders (1 / m)",
     "lambda_dir_r_max": "max over direct rays of cos^2(theta) / hit distance, real occluders (1 / m)",
-    "lambda_ind_r_max": "max over indirect rays of cos^2(theta) / hit distance, real surfaces (1 / m)",
-    "lambda_dir_virtual_max": "max of cos^2(theta) / hit distance over the direct rays only virtual occluders block (1 / m)",
     "lambda_ind_max": "max over indirect rays of cos^2(theta) / hit distance, real + virtual (1 / m)",
-    "lambda_ind_virtual_max": "max of cos^2(theta) / hit distance over the indirect rays whose nearest hit is virtual (1 / m)",
+    "lambda_ind_r_max": "max over indirect rays of cos^2(theta) / hit distance, real surfaces (1 / m)",
 }
 
 IRRADIANCE_BUFFERS = ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv", "E_dir_v", "E_ind_v", "L_glossy")
@@ -85,7 +83,7 @@ def accumulate(prim, lanes, aa: int, secondary: int, shape_hw) -> dict[str, np.n
         **{f"{k}_min": dr.block_reduce(dr.ReduceOp.Min, lanes[k], per_pixel)
            for k in ("dist_dir", "dist_ind", "dist_dir_r", "dist_ind_r")},
         **{f"{k}_max": dr.block_reduce(dr.ReduceOp.Max, lanes[k], per_pixel)
-           for k in ("lambda_dir", "lambda_ind", "lambda_dir_r", "lambda_ind_r", "lambda_dir_virtual", "lambda_ind_virtual")},
+           for k in ("lambda_dir", "lambda_ind", "lambda_dir_r", "lambda_ind_r")},
     }
     # Per primary sample quantities.
     pw_real = mi.Float(prim["is_real"])

@@ -1,40 +1,43 @@
 """Bandwidth + filter stage: the Fourier-derived axis-aligned filter.
 
-Per pixel and per irradiance buffer, the band of the irradiance along the surface
-(radians per metre) follows from the flatland bound (docs/fourier.md), with
-* Be: the environment's band, the 99 % band of its spherical-harmonic power per degree l
-  weighted by 1 / l^2 (``environment_band``, the flatland rule), once per map: 7 for the
-  demo's brown_photostudio_06, 3 for kloofendal_overcast, 17 for studio_small_08, 59 for
-  quarry_01's sun (unweighted: 60, 21, 56, 64);
+What is filtered (``BUFFER_BANDS``): E_dir_r, E_dir_rv, E_ind_r, E_ind_rv on real surfaces,
+E_dir_v, E_ind_v, L_glossy on virtual ones. Each real pair shares one kernel, the narrower
+of its two bands, so that the matte E_rv / E_r keeps the correlation of its shared samples
+(filtering the virtual objects' effect dE = E_r - E_rv on its own band instead measured
+the same: sun 0.0103 vs 0.0102, desk 0.0057 vs 0.0057, glossy 0.0062 vs 0.0061).
+
+Per pixel and per quantity, the band along the surface (radians per metre) follows from
+the flatland analysis (docs/fourier.md), with
 * kappa: the curvature of the visible surface from the normal buffer (rad / m);
 * lambda = max over the pixel's rays that hit of cos^2(theta) / z (the tracer's
-  ``lambda_*_max`` buffers; using 1 / z_min, i.e. cos^2 = 1, measured 3 % worse on the
-  demo), 1 / z_min for the glossy buffer; unoccluded pixels have lambda = 0;
-* Bf = 2 (clamped cosine), Brho(n) for glossy virtual pixels (flatland.brho_phong).
-The sign of kappa relative to the occluder is unknown per pixel, so |kappa - lambda| is
-bounded by |kappa| + lambda:
+  ``lambda_*_max``: real occluders for E_r, all for the others; 1 / z_min, i.e. cos^2 = 1,
+  measured 3 % worse on the demo), 1 / z_min for the glossy buffer; 0 = unoccluded;
+* direct: ``DirectBand``, the spectral estimate (eq. 4 with amplitudes) with the map's
+  spherical-harmonic power standing for Le, tabulated once per map; for the HDR maps it is
+  within 10 % of the support bound (|kappa| + lambda) Be + lambda Bf, Be the edge-weighted
+  band (7 for brown_photostudio_06, 3 kloofendal_overcast, 17 studio_small_08, 59
+  quarry_01's sun); unoccluded: |kappa| times the cosine-filtered map's band;
+* indirect: (|kappa| + 2 lambda) Bf (the bounce radiance seen through the cosine);
+* glossy: (|kappa| + lambda) Be + (|kappa| + lambda + 1 / d_cam) Brho + lambda Bf, with
+  Brho(n) from the Phong exponent (flatland.brho_phong); the sign of kappa relative to the
+  occluder is unknown per pixel, so |kappa - lambda| is bounded by |kappa| + lambda.
 
-    direct   Omega = (|kappa| + lambda) Be + lambda Bf      (unoccluded: |kappa| min(Be, Bf))
-    indirect Omega = (|kappa| + lambda) Bf + lambda Bf        (the bounce surfaces' radiance,
-             seen through the cosine, is bounded by the cosine's band; lambda of the
-             indirect rays)
-    glossy   Omega = (|kappa| + lambda) Be + (|kappa| + lambda + 1 / d_cam) Brho + lambda Bf
-
-Each real pair (E_dir_r, E_dir_rv) and (E_ind_r, E_ind_rv) is filtered with the higher of
-its two bands, so that the matte E_rv / E_r keeps the correlation of its shared samples.
-
-Filter: a world-space Gaussian of standard deviation sigma = c / Omega, applied as two
-separable screen-space passes (rows, then columns). c = 3: the response
-exp(-(sigma omega)^2 / 2) is 0.72 at omega = Omega / 3.7, the typical measured 99 % band
-in flatland (the bound is conservative by that median factor), and 0.01 at the bound
-itself. Measured on the demo against a converged reference, composite RMSE falls from
-0.019 (c = 1) to 0.0072 (c = 2), 0.0066 (c = 3), 0.0065 (c = 4): beyond c = 3 most pixels
-sit at the radius clamp. A neighbour counts only if it is of the same
-kind (real / virtual, M >= 0.5), its normal is within 20 degrees, its depth within 5 %, and
-the buffer is defined there (real buffers where M > 0, virtual ones where M < 1). The
-taps reach 2.5 sigma, clamped to ``max_radius_px`` = 12 pixels, one tap per pixel (a
-sparser layout, every second pixel for the widest filters, measured 1.4x worse RMSE: half
-the samples averaged). Textures multiply after filtering (composite stage).
+Filter: per quantity a world-space Gaussian of standard deviation sigma = c / Omega (c = 3:
+the response exp(-(sigma omega)^2 / 2) is 0.01 at the estimate and 0.32 at a third of it;
+measured on the demo, composite RMSE 0.019 (c = 1), 0.0072 (c = 2), 0.0066 (c = 3), 0.0065
+(c = 4): most pixels sit at the radius clamp), times a kernel in the angle between the
+normals of standard deviation k / B_n, B_n the quantity's band as a function of the
+normal's direction (``normal_bands``): a normal that jumps (depth-sensor quantisation
+steps, a curved virtual surface) changes the irradiance by as much as the band says, which
+a fixed normal threshold ignores. k = 0.3 (0.7 for the glossy lobe), measured on the three
+eval-filter scenes: sun 0.0134 -> 0.0103 (k = 0.7: 0.0122), glossy 0.0097 -> 0.0082, desk
+0.0055 -> 0.0057. Two separable screen-space passes (rows, then columns). A neighbour
+counts only if it is of the same kind (real / virtual, M >= 0.5), holds the quantity (real
+ones where M > 0, virtual ones where M < 1), its normal is within 20 degrees and its depth
+within 5 %. The taps reach 2 sigma, clamped to ``max_radius_px`` = 10 pixels (2.5 sigma and
+12 pixels measured the same RMSE with 20 % more taps; a 2 x 2 coarse level for the wide
+kernels measured 10 % worse RMSE: cells average across the normal kernel). Textures
+multiply after filtering (composite stage).
 """
 
 from __future__ import annotations
@@ -44,34 +47,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# filtered quantity -> (band model, occluder-slope buffer, surface kind)
+# buffer -> (band model, occluder-slope buffer, surface kind)
 BUFFER_BANDS = {
     "E_dir_r": ("direct", "lambda_dir_r_max", "real"),
-    "dE_dir": ("direct", "lambda_dir_virtual_max", "real"),
+    "E_dir_rv": ("direct", "lambda_dir_max", "real"),
     "E_ind_r": ("indirect", "lambda_ind_r_max", "real"),
-    "dE_ind": ("indirect", "lambda_ind_virtual_max", "real"),
+    "E_ind_rv": ("indirect", "lambda_ind_max", "real"),
     "E_dir_v": ("direct", "lambda_dir_max", "virtual"),
     "E_ind_v": ("indirect", "lambda_ind_max", "virtual"),
     "L_glossy": ("glossy", "dist_dir_min", "virtual"),
 }
-# The real-surface effect of the virtual objects, E_r - E_rv per sample: what they alone
-# block (direct), or block and add (indirect). Filtered on its own band, it gives
-# E_rv = E_r - dE after filtering.
-DIFFERENCES = {"dE_dir": ("E_dir_r", "E_dir_rv"), "dE_ind": ("E_ind_r", "E_ind_rv")}
-
-
-def filter_inputs(buffers: dict) -> dict:
-    """The BUFFER_BANDS quantities from the tracer's buffers."""
-    out = {k: buffers[k] for k in BUFFER_BANDS if k not in DIFFERENCES}
-    out.update({d: buffers[a] - buffers[b] for d, (a, b) in DIFFERENCES.items()})
-    return out
-
-
-def filter_outputs(filtered: dict) -> dict:
-    """Filtered irradiance buffers (the tracer's names) from the filtered quantities."""
-    out = {k: v for k, v in filtered.items() if k not in DIFFERENCES}
-    out.update({b: filtered[a] - filtered[d] for d, (a, b) in DIFFERENCES.items()})
-    return out
+# Real pairs share one kernel: the composite uses the matte E_rv / E_r, whose noise largely
+# cancels (same rays) only if one kernel filters both.
+PAIRS = (("E_dir_r", "E_dir_rv"), ("E_ind_r", "E_ind_rv"))
 
 
 @dataclass
@@ -280,6 +268,12 @@ def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: Filt
         else:
             omega = (kappa + lam) * be + (kappa + lam + 1.0 / np.maximum(d_cam, 1e-3)) * brho + lam * settings.bf
         bands[name] = omega.astype(np.float32)
+    # Each pair takes the higher of its two bands (the narrower filter, conservative for
+    # both). Measured on the eval scenes, composite RMSE 0.0066 -> 0.0064 (desk), 0.021 ->
+    # 0.014 (sun) against filtering each with its own band.
+    for real_only, real_virtual in PAIRS:
+        paired = np.maximum(bands[real_only], bands[real_virtual])
+        bands[real_only], bands[real_virtual] = paired, paired
     return bands
 
 
@@ -335,8 +329,7 @@ class AxisAlignedFilter:
                 for k, b in bands.items()}
 
     def __call__(self, buffers: dict, bands: dict, angular: dict) -> tuple[dict, dict]:
-        """Filtered irradiance buffers (E_dir_r, E_dir_rv, ..., L_glossy), and the AOVs (band
-        and sigma_px of each BUFFER_BANDS quantity)."""
+        """Filtered copies of the BUFFER_BANDS buffers, and the AOVs (band, sigma_px)."""
         import drjit as dr
         import mitsuba as mi
 
@@ -347,7 +340,7 @@ class AxisAlignedFilter:
         flat = lambda a: mi.Float(np.ascontiguousarray(a, np.float32).ravel())  # noqa: E731
         depth = _norm3(buffers["position"] - self.camera_pos)
         nrm = mi.UInt32(pack_normals(buffers["normal"]).ravel())
-        values = {k: [flat(v[..., c]) for c in range(3)] for k, v in filter_inputs(buffers).items()}
+        values = {k: [flat(buffers[k][..., c]) for c in range(3)] for k in BUFFER_BANDS}
         # Per quantity and pixel, the weight is exp(-d^2 / (2 sigma^2) - f (1 - n_i . n_j)): a
         # Gaussian in world distance d (m) and, with f = (B_n / k)^2, about one in the angle
         # between the normals (1 - cos = angle^2 / 2) of standard deviation k / B_n (rad).
@@ -375,8 +368,7 @@ class AxisAlignedFilter:
             for axis in (0, 1):
                 values = self._pass(values, names, kernels, centre, key, step_m, taps, nrm, axis, w, h)
         dr.eval(values)
-        filtered = filter_outputs({k: np.stack([np.asarray(v, np.float32) for v in values[k]], -1).reshape(h, w, 3)
-                                   for k in BUFFER_BANDS})
+        filtered = {k: np.stack([np.asarray(v, np.float32) for v in values[k]], -1).reshape(h, w, 3) for k in BUFFER_BANDS}
         aovs = {**{f"band_{k}": bands[k] for k in BUFFER_BANDS}, **{f"sigma_px_{k}": sig_px[k] for k in BUFFER_BANDS}}
         return filtered, aovs
 

@@ -84,14 +84,13 @@ def write_frame(frame, out_dir: str, report: dict) -> list[str]:
 
 
 def plot_filter_widths(aovs: dict, path: str) -> None:
-    """The filter's sigma (pixels): the real direct light, the virtual objects' effect on
-    real surfaces (direct, indirect) and the virtual direct light."""
+    """The filter's sigma (pixels) for the direct and indirect real+virtual buffers."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = ["E_dir_r", "dE_dir", "dE_ind", "E_dir_v"]
+    keys = ["E_dir_rv", "E_ind_rv", "E_dir_v", "E_ind_v"]
     fig, ax = plt.subplots(1, len(keys), figsize=(5 * len(keys), 3.6))
     for a, k in zip(ax, keys):
         im = a.imshow(aovs[f"sigma_px_{k}"], cmap="viridis")

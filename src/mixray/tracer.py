@@ -234,8 +234,6 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
         dist_dir_r=dr.select(lit, hit_dist_r, dr.inf),
         lambda_dir=occluder_slope(cos_env, dr.minimum(hit_dist_v, hit_dist_r), lit),
         lambda_dir_r=occluder_slope(cos_env, hit_dist_r, lit),
-        # Rays that the virtual objects alone block: the only ones where E_rv and E_r differ.
-        lambda_dir_virtual=occluder_slope(cos_env, hit_dist_v, unoccluded_r),
     )
 
     # --- Indirect illumination (lines 26-40)
@@ -254,7 +252,6 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
     out["dist_ind_r"] = dr.select(valid, hit_dist_r, dr.inf)
     out["lambda_ind"] = occluder_slope(cos_i, dr.minimum(hit_dist_v, hit_dist_r), valid)
     out["lambda_ind_r"] = occluder_slope(cos_i, hit_dist_r, valid)
-    out["lambda_ind_virtual"] = occluder_slope(cos_i, hit_dist_v, valid & nearest_virtual)
     if glossy_scene:
         out["glossy"] = glossy_radiance(p, env, d_env, l_env, pdf_env, cos_env, unoccluded_rv, wi, pdf_i, cos_i,
                                         valid, l_ind_rv, ~dr.isfinite(hit_dist_v) & ~hit_r, lobe_prob)
