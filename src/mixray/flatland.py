@@ -16,14 +16,18 @@ Bf from the clamped cosine, Brho from the lobe cos^n (a function of angle), the 
 bands of E from its spectrum over x. Frequencies are in radians per radian (harmonic
 numbers) for angular functions and radians per unit length for E.
 
-The estimate (docs/fourier.md): each factor is a sheared 1D function of (x, theta) whose
+The band of E (docs/fourier.md): each factor is a sheared 1D function of (x, theta) whose
 spectrum lies on the line Omega_x = s Omega_theta (s = kappa for Le, lambda for H, -kappa
 for the lobe, 0 for the cosine); the integral over theta keeps Omega_theta = 0 of the
 product, so Omega_x = (kappa - lambda) a - (kappa + lambda) c - lambda d with a, c, d the
-frequencies of Le, the lobe and the cosine (H's frequency is fixed by the others). Hence
+frequencies of Le, the lobe and the cosine (H's frequency b = -(a + c + d)). The supports
+give ``support_bound``:
     B_x <= |kappa - lambda| Be + lambda Bf                        (diffuse)
     B_x <= |kappa - lambda| Be + |kappa + lambda| Brho + lambda Bf   (glossy)
-The paper's eq. 17 gives 7 for the Fig. 2 set-up (its true band: ~3).
+(the paper's eq. 17 gives 7 for the Fig. 2 set-up, its true band ~3). Our estimate,
+``spectral_band``, keeps the amplitudes: the power of E at each Omega_x is the product of
+the factors' harmonic powers, the step's falling as 1 / b^2, and the band is the 99.5 %
+point of that spectrum.
 """
 
 from __future__ import annotations
@@ -168,7 +172,7 @@ def support_bound(kappa: float, lam: float, be: float, bf: float, brho: float | 
     return float(band)
 
 
-ESTIMATE_FRACTION = 0.995
+ESTIMATE_FRACTION = 0.995  # above the 99 % rule: an incoherent sum is only an expectation over phases
 COSINE_HARMONICS = 32
 LOBE_HARMONICS = 48
 
@@ -204,8 +208,14 @@ def step_power(b: np.ndarray) -> np.ndarray:
 
 def spectral_band(kappa_env: float, kappa_lobe: float, lam: float, env_power: np.ndarray,
                   lobe: np.ndarray | None = None, fraction: float = ESTIMATE_FRACTION) -> float:
-    """Our estimate of the band of E: eq. 4 with amplitudes instead of supports.
-    ...
+    """Our estimate of the band of E (rad per unit length): eq. 4 with amplitudes.
+
+    ``env_power``: |c_k|^2, k = 0..K, of the environment (unit DC); ``lobe``: the lobe's
+    (``lobe_power``), None for diffuse; ``kappa_env`` / ``kappa_lobe``: the slopes of Le's
+    and the lobe's lines (the curvature; in 3D the lobe's adds 1 / camera distance). The
+    terms (a, c, d) add in power (the environment's phases are unknown) at
+    Omega = (kappa_env - lambda) a - (kappa_lobe + lambda) c - lambda d, each weighted by
+    the step's |h_b|^2 at b = a + c + d; the band is the ``fraction`` point of that spectrum.
     """
     a, pa = two_sided(env_power)
     d, pd = two_sided(cosine_power())
@@ -311,7 +321,8 @@ def plot_fig2(cfg: FlatlandConfig, path: str) -> None:
     keep = freqs <= 12
     ax[3].semilogy(freqs[keep], power[keep] / power[keep].max(), "k-")
     for val, style, label in ((res["measured_b95"], "C2--", "measured b95"), (res["measured_b99"], "C2-", "measured b99"),
-                              (res["estimate"], "C3-", "our estimate"), (PAPER_FIG2["estimate"], "C7:", "paper eq. 17")):
+                              (res["estimate"], "C3-", "our estimate"), (res["support_bound"], "C4-.", "support bound"),
+                              (PAPER_FIG2["estimate"], "C7:", "paper eq. 17")):
         ax[3].axvline(val, color=style[:2], linestyle=style[2:] or "-", label=f"{label} {val:.2f}")
     ax[3].set(xlabel="Omega_x", ylabel="power", title="(d) spectrum of E(x)", ylim=(1e-8, 1.5))
     ax[3].legend(fontsize=8)

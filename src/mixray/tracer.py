@@ -16,6 +16,15 @@ Estimators (E = irradiance, env radiance units; a white furnace of radiance L gi
 * a virtual indirect hit is shaded diffusely by one secondary shadow ray towards a table
   sample, tested against virtual and real geometry; a real (screen-space) hit takes its
   radiance from the camera image, L_cam / exposure.
+* glossy radiance reaches the environment by both strategies, the table sample and the
+  BRDF sample that escapes, combined by MIS (``glossy_radiance``).
+
+Sampling: a pixel's 16 secondary samples are stratified, 16 strata of the table's CDF for
+the environment sample and a 4 x 4 grid for the BRDF sample, and interleaved over 4 x 4
+pixel tiles (``interleaved_strata``). Measured on the demo (24 seeds): per-pixel standard
+deviation of E_dir 0.75 -> 0.48, of E_ind 0.23 -> 0.21; composite RMSE at 16 spp 0.046 ->
+0.034, at 1024 spp 0.0050 -> 0.0047. The tile's joint stratification added no measurable
+gain over the per-pixel one (a 4 x 4 block mean falls by the same 4x as i.i.d. pixels).
 """
 
 from __future__ import annotations
