@@ -280,7 +280,7 @@ def flatland(
     summary = fl.sweep(n, seed, progress=lambda it: tqdm(it, total=n, desc="flatland sweep", file=sys.stderr))
     fl.plot_sweep(summary, str(plots / "sweep.png"))
     result = {
-        "fig2": {**{k: fig2[k] for k in ("measured_b95", "measured_b99", "estimate", "input_bands", "config")},
+        "fig2": {**{k: fig2[k] for k in ("measured_b95", "measured_b99", "estimate", "support_bound", "input_bands", "config")},
                  "paper_true_band": fl.PAPER_FIG2["true_band"], "paper_estimate": fl.PAPER_FIG2["estimate"]},
         "random": {k: v for k, v in summary.items() if k != "results"},
         "random_configs": [{"config": r["config"], "measured_b95": r["measured_b95"], "measured_b99": r["measured_b99"],

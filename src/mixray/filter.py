@@ -257,9 +257,11 @@ def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: Filt
     kappa = curvature(pos, nrm, kind_real)
     d_cam = _norm3(pos - camera_pos)
     brho = lobe_band(buffers["phong_exponent"])
-    bands = {}
     slopes = {d: occluder_slope(_slope_buffer(buffers, d)) for d in {v[1] for v in BUFFER_BANDS.values()}}
-    for name, (model, dist, _) in BUFFER_BANDS.items():
+    by_model = {}  # buffers of one model and slope share their band (e.g. E_dir_rv, E_dir_v)
+    for model, dist, _ in BUFFER_BANDS.values():
+        if (model, dist) in by_model:
+            continue
         lam = slopes[dist]
         if model == "direct":
             omega = direct_band(kappa, lam)
@@ -267,7 +269,8 @@ def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: Filt
             omega = (kappa + 2 * lam) * settings.bf
         else:
             omega = (kappa + lam) * be + (kappa + lam + 1.0 / np.maximum(d_cam, 1e-3)) * brho + lam * settings.bf
-        bands[name] = omega.astype(np.float32)
+        by_model[model, dist] = omega.astype(np.float32)
+    bands = {name: by_model[model, dist] for name, (model, dist, _) in BUFFER_BANDS.items()}
     # Each pair takes the higher of its two bands (the narrower filter, conservative for
     # both). Measured on the eval scenes, composite RMSE 0.0066 -> 0.0064 (desk), 0.021 ->
     # 0.014 (sun) against filtering each with its own band.
@@ -325,8 +328,12 @@ class AxisAlignedFilter:
         """Gaussian sigma in pixels per buffer: sigma_world / (metres per pixel there)."""
         s = self.settings
         cap = s.max_radius_px / s.radius_in_sigmas
-        return {k: np.minimum(s.width_factor / np.maximum(b, 1e-6) / np.maximum(metres_per_px, 1e-6), cap).astype(np.float32)
-                for k, b in bands.items()}
+        per_band: dict[int, np.ndarray] = {}  # buffers sharing a band array share their sigma
+        for b in bands.values():
+            if id(b) not in per_band:
+                per_band[id(b)] = np.minimum(s.width_factor / np.maximum(b, 1e-6) / np.maximum(metres_per_px, 1e-6),
+                                             cap).astype(np.float32)
+        return {k: per_band[id(b)] for k, b in bands.items()}
 
     def __call__(self, buffers: dict, bands: dict, angular: dict) -> tuple[dict, dict]:
         """Filtered copies of the BUFFER_BANDS buffers, and the AOVs (band, sigma_px)."""
@@ -344,7 +351,11 @@ class AxisAlignedFilter:
         # Per quantity and pixel, the weight is exp(-d^2 / (2 sigma^2) - f (1 - n_i . n_j)): a
         # Gaussian in world distance d (m) and, with f = (B_n / k)^2, about one in the angle
         # between the normals (1 - cos = angle^2 / 2) of standard deviation k / B_n (rad).
-        inv2var = {k: flat(0.5 / np.maximum(sig_px[k] * metres_per_px, 1e-9) ** 2) for k in BUFFER_BANDS}
+        per_sigma: dict[int, object] = {}
+        for k in BUFFER_BANDS:
+            if id(sig_px[k]) not in per_sigma:
+                per_sigma[id(sig_px[k])] = flat(0.5 / np.maximum(sig_px[k] * metres_per_px, 1e-9) ** 2)
+        inv2var = {k: per_sigma[id(sig_px[k])] for k in BUFFER_BANDS}
         width = {k: s.normal_width_glossy if BUFFER_BANDS[k][0] == "glossy" else s.normal_width for k in BUFFER_BANDS}
         falloff = {k: float((angular[k] / width[k]) ** 2) if np.isscalar(angular[k])
                    else flat((np.asarray(angular[k], np.float32) / width[k]) ** 2) for k in BUFFER_BANDS}
