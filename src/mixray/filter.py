@@ -24,14 +24,16 @@ the flatland analysis (docs/fourier.md), with
 
 Filter: per quantity a world-space Gaussian of standard deviation sigma = c / Omega (c = 3:
 the response exp(-(sigma omega)^2 / 2) is 0.01 at the estimate and 0.32 at a third of it;
-measured on the demo, composite RMSE 0.019 (c = 1), 0.0072 (c = 2), 0.0066 (c = 3), 0.0065
-(c = 4): most pixels sit at the radius clamp), times a kernel in the angle between the
+measured against a converged reference, composite RMSE desk 0.0056 / 0.0054 / 0.0054 and
+sun 0.0129 / 0.0129 / 0.0129 for c = 2 / 3 / 4, glossy 0.0091 / 0.0097 / 0.0104: most
+pixels sit at the radius clamp), times a kernel in the angle between the
 normals of standard deviation k / B_n, B_n the quantity's band as a function of the
 normal's direction (``normal_bands``): a normal that jumps (depth-sensor quantisation
 steps, a curved virtual surface) changes the irradiance by as much as the band says, which
 a fixed normal threshold ignores. k = 0.3 (0.7 for the glossy lobe), measured on the three
-eval-filter scenes: sun 0.0134 -> 0.0103 (k = 0.7: 0.0122), glossy 0.0097 -> 0.0082, desk
-0.0055 -> 0.0057. Two separable screen-space passes (rows, then columns). A neighbour
+eval-filter scenes: sun 0.0129 -> 0.0102 (k = 0.5: 0.0114, 0.7: 0.0122), desk 0.0054 ->
+0.0057, glossy 0.0097 -> 0.0082 (before MIS; k = 0.3 for the lobe: 0.0107). Two separable
+screen-space passes (rows, then columns). A neighbour
 counts only if it is of the same kind (real / virtual, M >= 0.5), holds the quantity (real
 ones where M > 0, virtual ones where M < 1), its normal is within 20 degrees and its depth
 within 5 %. The taps reach 2 sigma, clamped to ``max_radius_px`` = 10 pixels (2.5 sigma and
