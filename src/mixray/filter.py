@@ -31,7 +31,7 @@ normals of standard deviation k / B_n, B_n the quantity's band as a function of 
 normal's direction (``normal_bands``): a normal that jumps (depth-sensor quantisation
 steps, a curved virtual surface) changes the irradiance by as much as the band says, which
 a fixed normal threshold ignores. k = 0.3 (0.7 for the glossy lobe), measured on the three
-eval-filter scenes: sun 0.0129 -> 0.0102 (k = 0.5: 0.0114, 0.7: 0.0122), desk 0.0054 ->
+eval-filter scenes: sun 0.0129 -> 0.0102 (dE variant: k = 0.5 0.0114, 0.7 0.0122), desk 0.0054 ->
 0.0057, glossy 0.0097 -> 0.0082 (before MIS; k = 0.3 for the lobe: 0.0107). Two separable
 screen-space passes (rows, then columns). A neighbour
 counts only if it is of the same kind (real / virtual, M >= 0.5), holds the quantity (real
