@@ -158,8 +158,13 @@ class DirectBand:
         self.unoccluded = band_limit(np.arange(n), env[:n] * cos_p[:n])
 
     def __call__(self, kappa: np.ndarray, lam: np.ndarray) -> np.ndarray:
-        g = np.interp(np.arctan2(lam, kappa), self.phi, self.table)
-        return np.where(lam > 0, np.hypot(kappa, lam) * g, kappa * self.unoccluded).astype(np.float32)
+        # Linear interpolation on the uniform angle grid by index (np.interp's search is 5x slower).
+        x = np.arctan2(lam, kappa, dtype=np.float32) * np.float32((self.ANGLES - 1) / (np.pi / 2))
+        i = np.minimum(x.astype(np.int32), self.ANGLES - 2)
+        t = x - i
+        table = self.table.astype(np.float32)
+        g = table[i] * (1 - t) + table[i + 1] * t
+        return np.where(lam > 0, np.hypot(kappa, lam) * g, kappa * np.float32(self.unoccluded)).astype(np.float32)
 
 
 def _norm3(v: np.ndarray) -> np.ndarray:
