@@ -57,6 +57,8 @@ def test_nothing_leaks_across_the_real_virtual_boundary(plane_frame):
     virtual = np.zeros((h, w), bool)
     virtual[:, w // 2:] = True  # same plane, same normals: only the kind differs
     b["M"] = np.where(virtual, 0.0, 1.0).astype(np.float32)
+    for suffix in ("r", "v"):  # both kinds' surfaces are the plane: only the kind differs
+        b[f"position_{suffix}"], b[f"normal_{suffix}"] = b["position"], b["normal"]
     for k, (_, _, kind) in BUFFER_BANDS.items():
         inside = ~virtual if kind == "real" else virtual
         value = np.where(inside, 1.0 if kind == "real" else 5.0, 100.0).astype(np.float32)

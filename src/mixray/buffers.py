@@ -29,6 +29,10 @@ BUFFER_DOCS = {
     "k_V": "diffuse albedo of the virtual surface (texture), mean over virtual samples",
     "position": "mean world-space position of the visible surface (metres)",
     "normal": "mean world-space unit normal of the visible surface",
+    "position_r": "mean world-space position of the real surface, over the real primary samples (metres; 0 if none)",
+    "normal_r": "mean world-space unit normal of the real surface, over the real primary samples",
+    "position_v": "mean world-space position of the virtual surface, over the virtual primary samples (metres; 0 if none)",
+    "normal_v": "mean world-space unit normal of the virtual surface, over the virtual primary samples",
     "phong_exponent": "Phong exponent of glossy virtual surfaces (0 elsewhere), mean over virtual samples",
     "dist_dir_min": "minimum hit distance of direct (shadow) rays, real + virtual occluders, metres; inf = none",
     "dist_ind_min": "minimum hit distance of indirect rays, real + virtual surfaces, metres; inf = none",
@@ -95,5 +99,11 @@ def accumulate(prim, lanes, aa: int, secondary: int, shape_hw) -> dict[str, np.n
     out["position"] = dr.block_sum(prim["pos"] * ones, aa) / aa
     normal_sum = dr.block_sum(prim["n"] * ones, aa)
     out["normal"] = normal_sum / dr.maximum(dr.norm(normal_sum), 1e-12)
+    # The surface of each kind apart (a silhouette pixel sees both), for the filter.
+    n_real_primary = dr.maximum(dr.block_sum(pw_real, aa), 1.0)
+    for suffix, weight, count in (("r", pw_real, n_real_primary), ("v", pw_virt, n_virt_primary)):
+        out[f"position_{suffix}"] = dr.block_sum(prim["pos"] * weight, aa) / count
+        kind_normal = dr.block_sum(prim["n"] * weight, aa)
+        out[f"normal_{suffix}"] = kind_normal / dr.maximum(dr.norm(kind_normal), 1e-12)
     dr.eval(out)
     return {k: to_numpy(v, shape_hw) for k, v in out.items()}

@@ -33,10 +33,13 @@ steps, a curved virtual surface) changes the irradiance by as much as the band s
 a fixed normal threshold ignores. k = 0.3 (0.7 for the glossy lobe), measured on the three
 eval-filter scenes: sun 0.0129 -> 0.0102 (dE variant: k = 0.5 0.0114, 0.7 0.0122), desk 0.0054 ->
 0.0057, glossy 0.0097 -> 0.0082 (before MIS; k = 0.3 for the lobe: 0.0107). Two separable
-screen-space passes (rows, then columns). A neighbour
-counts only if it is of the same kind (real / virtual, M >= 0.5), holds the quantity (real
-ones where M > 0, virtual ones where M < 1), its normal is within 20 degrees and its depth
-within 5 %. The taps reach 2 sigma, clamped to ``max_radius_px`` = 10 pixels (2.5 sigma and
+screen-space passes (rows, then columns). A neighbour counts
+only if it holds samples of the quantity's kind (real where M > 0, virtual where M < 1)
+and, on that kind's surface (the ``position_r`` / ``normal_r`` or ``_v`` buffers), its
+normal is within 20 degrees and its depth within 5 %: a silhouette pixel's real samples
+pool with the real surface around it (measured: desk 0.0057 -> 0.0054, its silhouette
+pixels' share of the squared error 16 % -> 8 %; sun 0.0102 -> 0.0100; glossy 0.0061 ->
+0.0059). The taps reach 2 sigma, clamped to ``max_radius_px`` = 10 pixels (2.5 sigma and
 12 pixels measured the same RMSE with 20 % more taps; a 2 x 2 coarse level for the wide
 kernels measured 10 % worse RMSE: cells average across the normal kernel). Textures
 multiply after filtering (composite stage).
@@ -352,8 +355,6 @@ class AxisAlignedFilter:
         metres_per_px = self.metres_per_px(buffers)
         sig_px = self.sigmas_px(bands, metres_per_px)
         flat = lambda a: mi.Float(np.ascontiguousarray(a, np.float32).ravel())  # noqa: E731
-        depth = _norm3(buffers["position"] - self.camera_pos)
-        nrm = mi.UInt32(pack_normals(buffers["normal"]).ravel())
         values = {k: [flat(buffers[k][..., c]) for c in range(3)] for k in BUFFER_BANDS}
         # Per quantity and pixel, the weight is exp(-d^2 / (2 sigma^2) - f (1 - n_i . n_j)): a
         # Gaussian in world distance d (m) and, with f = (B_n / k)^2, about one in the angle
@@ -367,17 +368,21 @@ class AxisAlignedFilter:
         falloff = {k: float((angular[k] / width[k]) ** 2) if np.isscalar(angular[k])
                    else flat((np.asarray(angular[k], np.float32) / width[k]) ** 2) for k in BUFFER_BANDS}
         m = buffers["M"].ravel()
-        kind_sign = np.where(m >= 0.5, 1.0, -1.0)  # real-kind pixels +depth, virtual-kind -depth
         # Real buffers are filtered over the pixels holding real samples, virtual ones over
-        # those holding virtual samples: each pixel runs only the groups it needs.
-        for kind, holds in (("real", m > 0), ("virtual", m < 1)):
+        # those holding virtual samples, each on the surface of its own kind: a silhouette
+        # pixel's real samples lie on the real surface behind the edge and pool with their
+        # real neighbours (with the kinds kept apart by M >= 0.5 instead, the 0.1 % of
+        # silhouette pixels held 16 % of the demo's squared error).
+        for kind, holds, suffix in (("real", m > 0, "r"), ("virtual", m < 1, "v")):
             names = [k for k, v in BUFFER_BANDS.items() if v[2] == kind]
             lanes = np.flatnonzero(holds)
             if lanes.size == 0:
                 continue
-            # One number tells a neighbour's kind and depth: signed depth, NaN where the
-            # pixel holds no sample of this kind (it fails every comparison).
-            key = flat(np.where(holds, kind_sign * depth.ravel(), np.nan))
+            # The neighbour's depth along its ray (m), NaN where it holds no sample of this
+            # kind (NaN fails every comparison); its normal, packed.
+            depth = _norm3(buffers[f"position_{suffix}"] - self.camera_pos).ravel()
+            key = flat(np.where(holds, depth, np.nan))
+            nrm = mi.UInt32(pack_normals(buffers[f"normal_{suffix}"]).ravel())
             sigma = np.max(np.stack([sig_px[k].ravel()[lanes] for k in names]), axis=0)
             taps = mi.Int32(np.minimum(np.ceil(s.radius_in_sigmas * sigma), s.max_radius_px).astype(np.int32))
             kernels = [(inv2var[k], falloff[k]) for k in names]
@@ -418,7 +423,7 @@ class AxisAlignedFilter:
             inside = (c >= 0) & (c < extent)
             j = mi.UInt32(dr.select(inside, lanes + k * step, lanes))
             dz = dr.abs(dr.gather(mi.Float, key, j, inside) - key_i)
-            ok = inside & (dz <= tolerance)  # same kind, holds it, depth within tolerance
+            ok = inside & (dz <= tolerance)  # holds this kind, depth within tolerance
             cos_ij = dr.dot(unpack_normals(dr.gather(mi.UInt32, nrm, j, ok)), nrm_i)
             ok &= cos_ij >= s.normal_cos
             lateral = mi.Float(k) * step_m
