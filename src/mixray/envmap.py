@@ -196,11 +196,7 @@ class EnvSampler:
 
     def eval(self, d_world):
         """Radiance (env units) seen along world directions (nearest texel)."""
-        import mitsuba as mi
-        import drjit as dr
-
-        index, _ = self._texel(d_world)
-        return dr.gather(mi.Color3f, self.texels, index)
+        return self.lookup(d_world)[0]  # the unused pdf is never computed (lazy evaluation)
 
     def lookup(self, d_world):
         """(radiance (env units), pdf per steradian of ``sample``) along world directions."""

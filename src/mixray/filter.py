@@ -38,7 +38,7 @@ only if it holds samples of the quantity's kind (real where M > 0, virtual where
 and, on that kind's surface (the ``position_r`` / ``normal_r`` or ``_v`` buffers), its
 normal is within 20 degrees and its depth within 5 %: a silhouette pixel's real samples
 pool with the real surface around it (measured: desk 0.0057 -> 0.0054, its silhouette
-pixels' share of the squared error 16 % -> 8 %; sun 0.0102 -> 0.0100; glossy 0.0061 ->
+pixels' share of the squared error 16 % -> 7 %; sun 0.0102 -> 0.0100; glossy 0.0061 ->
 0.0059). The taps reach 2 sigma, clamped to ``max_radius_px`` = 10 pixels (2.5 sigma and
 12 pixels measured the same RMSE with 20 % more taps; a 2 x 2 coarse level for the wide
 kernels measured 10 % worse RMSE: cells average across the normal kernel). Textures
@@ -155,7 +155,7 @@ class DirectBand:
         env = np.concatenate([[1.0], p[1:] / (2 * max(p[0], 1e-30))])
         self.phi = np.linspace(0.0, np.pi / 2, self.ANGLES)
         self.table = np.array([max(spectral_band(s * np.cos(f), s * np.cos(f), np.sin(f), env) for s in (1.0, -1.0))
-                               for f in self.phi])
+                               for f in self.phi], np.float32)
         cos_p = cosine_power()
         n = min(env.size, cos_p.size)
         self.unoccluded = band_limit(np.arange(n), env[:n] * cos_p[:n])
@@ -165,8 +165,7 @@ class DirectBand:
         x = np.arctan2(lam, kappa, dtype=np.float32) * np.float32((self.ANGLES - 1) / (np.pi / 2))
         i = np.minimum(x.astype(np.int32), self.ANGLES - 2)
         t = x - i
-        table = self.table.astype(np.float32)
-        g = table[i] * (1 - t) + table[i + 1] * t
+        g = self.table[i] * (1 - t) + self.table[i + 1] * t
         return np.where(lam > 0, np.hypot(kappa, lam) * g, kappa * np.float32(self.unoccluded)).astype(np.float32)
 
 
@@ -260,13 +259,13 @@ def lobe_band(exponents: np.ndarray) -> np.ndarray:
 
 
 def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: FilterSettings,
-                direct_band: DirectBand) -> dict[str, np.ndarray]:
-    """Omega (rad / m) per pixel for every filtered buffer."""
+                direct_band: DirectBand, brho: np.ndarray) -> dict[str, np.ndarray]:
+    """Omega (rad / m) per pixel for every filtered buffer; ``brho``: ``lobe_band`` of the
+    Phong exponents."""
     pos, nrm = buffers["position"], buffers["normal"]
     kind_real = buffers["M"] >= 0.5
     kappa = curvature(pos, nrm, kind_real)
     d_cam = _norm3(pos - camera_pos)
-    brho = lobe_band(buffers["phong_exponent"])
     slopes = {d: occluder_slope(_slope_buffer(buffers, d)) for d in {v[1] for v in BUFFER_BANDS.values()}}
     by_model = {}  # buffers of one model and slope share their band (e.g. E_dir_rv, E_dir_v)
     for model, dist, _ in BUFFER_BANDS.values():
@@ -290,13 +289,12 @@ def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: Filt
     return bands
 
 
-def normal_bands(buffers: dict, direct_band: DirectBand, settings: FilterSettings) -> dict[str, np.ndarray | float]:
+def normal_bands(direct_band: DirectBand, settings: FilterSettings, brho: np.ndarray) -> dict[str, np.ndarray | float]:
     """Band (rad^-1) of each filtered quantity as a function of the normal's direction: how
     fast it changes when a neighbour's normal turns (the kappa term of the flatland bound,
     for a normal that jumps rather than bends, e.g. across depth-sensor quantisation steps).
     Direct: the cosine-filtered environment (``DirectBand.unoccluded``: 2 for
     brown_photostudio_06, 4 for quarry_01's sun); indirect: Bf; glossy: Brho(n)."""
-    brho = lobe_band(buffers["phong_exponent"])
     per_model = {"direct": direct_band.unoccluded, "indirect": settings.bf, "glossy": brho}
     return {name: per_model[model] for name, (model, _, _) in BUFFER_BANDS.items()}
 
@@ -322,6 +320,16 @@ def unpack_normals(packed):
                        mi.Float((packed >> (2 * NORMAL_BITS)) & mask) * scale - 1.0)
 
 
+def _per_array(arrays: dict, fn) -> dict:
+    """{key: fn(array)}, calling ``fn`` once per distinct array object (buffers of one model
+    and slope share their band array, hence their sigma and kernel)."""
+    done: dict[int, object] = {}
+    for a in arrays.values():
+        if id(a) not in done:
+            done[id(a)] = fn(a)
+    return {k: done[id(a)] for k, a in arrays.items()}
+
+
 class AxisAlignedFilter:
     """The separable screen-space passes as Dr.Jit kernels (same code on CPU and GPU)."""
 
@@ -338,12 +346,8 @@ class AxisAlignedFilter:
         """Gaussian sigma in pixels per buffer: sigma_world / (metres per pixel there)."""
         s = self.settings
         cap = s.max_radius_px / s.radius_in_sigmas
-        per_band: dict[int, np.ndarray] = {}  # buffers sharing a band array share their sigma
-        for b in bands.values():
-            if id(b) not in per_band:
-                per_band[id(b)] = np.minimum(s.width_factor / np.maximum(b, 1e-6) / np.maximum(metres_per_px, 1e-6),
-                                             cap).astype(np.float32)
-        return {k: per_band[id(b)] for k, b in bands.items()}
+        return _per_array(bands, lambda b: np.minimum(s.width_factor / np.maximum(b, 1e-6) / np.maximum(metres_per_px, 1e-6),
+                                                      cap).astype(np.float32))
 
     def __call__(self, buffers: dict, bands: dict, angular: dict) -> tuple[dict, dict]:
         """Filtered copies of the BUFFER_BANDS buffers, and the AOVs (band, sigma_px)."""
@@ -359,14 +363,11 @@ class AxisAlignedFilter:
         # Per quantity and pixel, the weight is exp(-d^2 / (2 sigma^2) - f (1 - n_i . n_j)): a
         # Gaussian in world distance d (m) and, with f = (B_n / k)^2, about one in the angle
         # between the normals (1 - cos = angle^2 / 2) of standard deviation k / B_n (rad).
-        per_sigma: dict[int, object] = {}
-        for k in BUFFER_BANDS:
-            if id(sig_px[k]) not in per_sigma:
-                per_sigma[id(sig_px[k])] = flat(0.5 / np.maximum(sig_px[k] * metres_per_px, 1e-9) ** 2)
-        inv2var = {k: per_sigma[id(sig_px[k])] for k in BUFFER_BANDS}
+        inv2var = _per_array(sig_px, lambda sig: flat(0.5 / np.maximum(sig * metres_per_px, 1e-9) ** 2))
         width = {k: s.normal_width_glossy if BUFFER_BANDS[k][0] == "glossy" else s.normal_width for k in BUFFER_BANDS}
         falloff = {k: float((angular[k] / width[k]) ** 2) if np.isscalar(angular[k])
                    else flat((np.asarray(angular[k], np.float32) / width[k]) ** 2) for k in BUFFER_BANDS}
+        footprint = flat(metres_per_px)
         m = buffers["M"].ravel()
         # Real buffers are filtered over the pixels holding real samples, virtual ones over
         # those holding virtual samples, each on the surface of its own kind: a silhouette
@@ -387,7 +388,7 @@ class AxisAlignedFilter:
             taps = mi.Int32(np.minimum(np.ceil(s.radius_in_sigmas * sigma), s.max_radius_px).astype(np.int32))
             kernels = [(inv2var[k], falloff[k]) for k in names]
             centre = mi.Int32(lanes.astype(np.int32))
-            step_m = dr.gather(mi.Float, flat(metres_per_px), centre)
+            step_m = dr.gather(mi.Float, footprint, centre)
             for axis in (0, 1):
                 values = self._pass(values, names, kernels, centre, key, step_m, taps, nrm, axis, w, h)
         dr.eval(values)
@@ -398,8 +399,8 @@ class AxisAlignedFilter:
     def _pass(self, values, names, kernels, lanes, key, step_m, taps, nrm, axis, width, height):
         """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels
         ``lanes``; ``names[i]`` uses the kernel ``kernels[i]`` = (1 / (2 sigma^2) in m^-2, normal
-        falloff f), per pixel or constant. ``key``: signed depth (m) per pixel, NaN where not
-        filterable; ``step_m``: the centre's pixel footprint (m); ``nrm``: packed normals.
+        falloff f), per pixel or constant. ``key``: depth along the ray (m) on this kind's
+        surface, NaN where the pixel holds no sample of it; ``step_m``: the centre's pixel footprint (m); ``nrm``: packed normals.
         The world distance to a neighbour k pixels away is taken as sqrt((k step)^2 + dz^2),
         dz the depth difference: exact for a plane seen at any slant to first order, and it
         spares gathering positions. Returns full-size arrays with the centres replaced."""

@@ -69,8 +69,8 @@ def edge_weighted_band(freqs: np.ndarray, power: np.ndarray, fraction: float = 0
 
 def angular_band(values_on_circle: np.ndarray, fraction: float = 0.99) -> float:
     """Band limit (harmonic number) of a 2 pi-periodic function sampled on N_THETA points."""
-    coeffs = np.fft.rfft(values_on_circle)
-    return band_limit(np.arange(coeffs.size), np.abs(coeffs) ** 2, fraction)
+    power = harmonic_power(values_on_circle, values_on_circle.size // 2)
+    return band_limit(np.arange(power.size), power, fraction)
 
 
 def theta_grid() -> np.ndarray:
@@ -226,7 +226,7 @@ def spectral_band(kappa_env: float, kappa_lobe: float, lam: float, env_power: np
     return band_limit(omega.ravel(), power.ravel(), fraction)
 
 
-def environment_power(cfg: FlatlandConfig) -> np.ndarray:
+def random_environment_power(cfg: FlatlandConfig) -> np.ndarray:
     """|c_k|^2, k = 0..Be, of the random environment (cosine amplitude a_k: |c_k|^2 = a_k^2 / 4)."""
     _, (k, amp2) = random_environment(cfg.be, cfg.seed)
     return np.concatenate([[1.0], amp2 / 4])
@@ -239,7 +239,7 @@ def analyse(cfg: FlatlandConfig) -> dict:
     return {
         "config": {**asdict(cfg), "lambda": cfg.lam}, "input_bands": bands,
         "measured_b95": band_limit(freqs, power, 0.95), "measured_b99": band_limit(freqs, power, 0.99),
-        "estimate": spectral_band(cfg.kappa, cfg.kappa, cfg.lam, environment_power(cfg), lobe),
+        "estimate": spectral_band(cfg.kappa, cfg.kappa, cfg.lam, random_environment_power(cfg), lobe),
         "support_bound": support_bound(cfg.kappa, cfg.lam, bands["Be"], bands["Bf"], bands.get("Brho")),
     }
 
