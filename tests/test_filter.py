@@ -8,7 +8,7 @@ import pytest
 from mixray import Renderer
 from mixray.capture import Intrinsics
 from mixray.envmap import constant_environment
-from mixray.filter import BUFFER_BANDS, curvature, environment_band
+from mixray.filter import BUFFER_BANDS, PixelGrid, curvature, environment_band
 from mixray.scene import Scene
 from mixray.synthetic import plane_capture
 from mixray.tracer import TraceSettings
@@ -34,7 +34,8 @@ def test_constant_buffer_is_unchanged(plane_frame):
         b[k] = np.full_like(b[k], 0.37)
     out, aovs = run_filter(r, b)
     for k in ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv"):  # the real plane's buffers
-        assert np.allclose(out[k], 0.37, rtol=1e-6), k
+        # Neighbours are read as fp16: within half its ulp (2^-11 relative), plus fp32 sums.
+        assert np.allclose(out[k], 0.37, rtol=2.0**-11 + 1e-6, atol=0), k
     assert set(aovs) == {f"band_{k}" for k in BUFFER_BANDS} | {f"sigma_px_{k}" for k in BUFFER_BANDS}
 
 
@@ -77,7 +78,8 @@ def test_curvature_of_a_sphere_is_one_over_radius():
     z = np.sqrt(radius**2 - x**2 - y**2)
     pos = np.stack([x, y, -z], -1).astype(np.float32)
     nrm = (pos / radius).astype(np.float32)
-    kappa = curvature(pos, nrm, np.ones((h, w), bool))
+    grid = PixelGrid(h, w)
+    kappa = grid.to_numpy(curvature(grid, grid.to_drjit(pos), grid.to_drjit(nrm), grid.to_drjit(np.ones((h, w))) > 0))
     assert np.allclose(kappa[16:48, 16:48], 1 / radius, rtol=0.02)
 
 

@@ -1,4 +1,5 @@
-"""Interleaved stratified secondary samples, packed normals, the per-map direct band."""
+"""Interleaved stratified secondary samples, packed normals and fp16 values, the per-map
+direct band."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import pytest
 
 from mixray import flatland as fl
 from mixray.backend import ensure_variant
-from mixray.filter import DirectBand, pack_normals
+from mixray.filter import DirectBand, half_scale, pack_halves, pack_normals, unpack_half
 
 
 def _strata(n_samples: int, width: int, height: int, seed: int):
@@ -57,10 +58,28 @@ def test_packed_normals_keep_direction_within_a_fifth_of_a_degree():
     rng = np.random.default_rng(0)
     n = rng.normal(size=(1000, 3)).astype(np.float32)
     n /= np.linalg.norm(n, axis=1, keepdims=True)
-    back = unpack_normals(mi.UInt32(pack_normals(n)))
+    back = unpack_normals(pack_normals(mi.Vector3f(n.T)))
     back = np.stack([np.asarray(back[i]) for i in range(3)], -1)
     cos = np.sum(back * n, axis=1) / np.linalg.norm(back, axis=1)
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.2
+
+
+def test_packed_halves_round_to_nearest_fp16():
+    """Two channels per word, each within fp16's rounding (relative 2^-11) of its value,
+    whatever the units: the scale is a power of two, exact to apply and undo."""
+    ensure_variant()
+    import mitsuba as mi
+
+    rng = np.random.default_rng(1)
+    for unit in (1e-3, 1.0, 1e6):
+        a, b, c = ((rng.uniform(0.01, 10, 5000) * unit).astype(np.float32) for _ in range(3))
+        scale = half_scale([mi.Float(a), mi.Float(b), mi.Float(c)])
+        assert np.log2(scale) == int(np.log2(scale))
+        words = pack_halves([mi.Float(a), mi.Float(b), mi.Float(c)], [scale] * 3)
+        assert len(words) == 2
+        for x, word, high in ((a, words[0], False), (b, words[0], True), (c, words[1], False)):
+            back = np.asarray(unpack_half(word, high), np.float64) / scale
+            assert np.max(np.abs(back - x) / x) <= 2.0**-11, unit  # half an fp16 ulp
 
 
 def test_direct_band_is_the_flatland_estimate_scaled():
@@ -71,9 +90,12 @@ def test_direct_band_is_the_flatland_estimate_scaled():
     env = np.concatenate([[1.0], power[1:] / 2])
     kappa, lam = 0.7, 1.3
     want = max(fl.spectral_band(s * kappa, s * kappa, lam, env) for s in (1, -1))
-    got = band(np.array([kappa, 2 * kappa]), np.array([lam, 2 * lam]))
+    ensure_variant()
+    import mitsuba as mi
+
+    got = np.asarray(band(mi.Float(kappa, 2 * kappa), mi.Float(lam, 2 * lam)))
     assert got[0] == pytest.approx(want, rel=0.03)  # the table's linear interpolation
     assert got[1] == pytest.approx(2 * got[0], rel=1e-5)
-    assert band(np.array([2.0]), np.array([0.0]))[0] == pytest.approx(2.0 * band.unoccluded)
+    assert band(mi.Float(2.0), mi.Float(0.0))[0] == pytest.approx(2.0 * band.unoccluded)
     flat = DirectBand(np.array([1.0, 0, 0, 0]))  # a furnace: nothing but the step and the cosine
     assert flat.unoccluded == 0 and flat.be == 0

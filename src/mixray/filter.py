@@ -47,9 +47,12 @@ multiply after filtering (composite stage).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
 
 # buffer -> (band model, occluder-slope buffer, surface kind)
@@ -160,91 +163,112 @@ class DirectBand:
         n = min(env.size, cos_p.size)
         self.unoccluded = band_limit(np.arange(n), env[:n] * cos_p[:n])
 
-    def __call__(self, kappa: np.ndarray, lam: np.ndarray) -> np.ndarray:
-        # Linear interpolation on the uniform angle grid by index (np.interp's search is 5x slower).
-        x = np.arctan2(lam, kappa, dtype=np.float32) * np.float32((self.ANGLES - 1) / (np.pi / 2))
-        i = np.minimum(x.astype(np.int32), self.ANGLES - 2)
-        t = x - i
-        g = self.table[i] * (1 - t) + self.table[i + 1] * t
-        return np.where(lam > 0, np.hypot(kappa, lam) * g, kappa * np.float32(self.unoccluded)).astype(np.float32)
+    def __call__(self, kappa, lam):
+        """Omega per pixel (mi.Float) from |kappa| and lambda (mi.Float)."""
+        # Linear interpolation on the uniform angle grid by index.
+        x = dr.atan2(lam, kappa) * ((self.ANGLES - 1) / (np.pi / 2))
+        i = dr.minimum(mi.UInt32(x), self.ANGLES - 2)
+        table = mi.Float(self.table)
+        g = dr.lerp(dr.gather(mi.Float, table, i), dr.gather(mi.Float, table, i + 1), x - mi.Float(i))
+        return dr.select(lam > 0, dr.sqrt(dr.fma(kappa, kappa, lam * lam)) * g, kappa * float(self.unoccluded))
 
 
-def _norm3(v: np.ndarray) -> np.ndarray:
-    """|v| over the last axis of size 3 (explicit sums: NumPy's axis reductions over a
-    length-3 axis are several times slower)."""
-    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2])
+class PixelGrid:
+    """Index arithmetic for an H x W image stored row-major as flat Dr.Jit arrays (one
+    lane per pixel): the neighbour k pixels along an axis, box filters, conversions."""
 
+    def __init__(self, height: int, width: int):
+        self.height, self.width = height, width
+        index = dr.arange(mi.Int32, height * width)
+        self.coords = (index % width, index // width)  # (column, row)
+        self.index = index
 
-def _one_sided_rate(a: np.ndarray, p: np.ndarray, ok: np.ndarray, axis: int, step: int = 2) -> np.ndarray:
-    """|a(i + s) - a(i)| / |p(i + s) - p(i)| per pixel, the smaller of the two sides, over
-    neighbours flagged ``ok``; +inf where neither side is usable."""
-    def shifted(x, k):
-        out = np.roll(x, -k, axis=axis)
-        edge = [slice(None)] * out.ndim
-        edge[axis] = slice(-k, None) if k > 0 else slice(None, -k)
-        out[tuple(edge)] = np.inf if out.dtype.kind == "f" else False
-        return out
+    def neighbour(self, k: int, axis: int, clamp: bool = False):
+        """(flat index of the pixel k steps along ``axis`` (0: along a row, 1: along a
+        column), whether it lies inside the image); ``clamp`` moves outside ones to the edge."""
+        extent, step = (self.width, 1) if axis == 0 else (self.height, self.width)
+        c = self.coords[axis] + k
+        inside = (c >= 0) & (c < extent)
+        if clamp:
+            c = dr.clip(c, 0, extent - 1)
+        return mi.UInt32(self.index + (c - self.coords[axis]) * step), inside
 
-    rates = []
-    for k in (step, -step):
-        da = _norm3(shifted(a, k) - a)
-        dp = _norm3(shifted(p, k) - p)
-        good = shifted(ok, k) & ok & np.isfinite(da) & (dp > 1e-6)
-        rates.append(np.where(good, da / np.where(good, dp, 1.0), np.inf))
-    return np.minimum(*rates)
+    def box(self, arrays: list, size: int) -> list:
+        """Means over size x size pixels of each array (odd size; edges repeat the border, as
+        scipy.ndimage.uniform_filter's mode "nearest"); one kernel per axis for all."""
+        for axis in (0, 1):
+            dr.eval(arrays)
+            offsets = [self.neighbour(k, axis, clamp=True)[0] for k in range(-(size // 2), size // 2 + 1)]
+            arrays = [sum(dr.gather(type(x), x, j) for j in offsets) / size for x in arrays]
+        return arrays
+
+    def to_drjit(self, a: np.ndarray):
+        """H x W -> mi.Float, H x W x 3 -> mi.Vector3f (one lane per pixel)."""
+        flat = mi.Float(np.ascontiguousarray(a, np.float32).ravel())
+        if a.ndim == 3:
+            return dr.gather(mi.Vector3f, flat, mi.UInt32(self.index))
+        return flat
+
+    def to_numpy(self, x) -> np.ndarray:
+        """Inverse of ``to_drjit``."""
+        if dr.depth_v(x) > 1:
+            return np.asarray(dr.ravel(x), np.float32).reshape(self.height, self.width, 3)
+        return np.asarray(x, np.float32).reshape(self.height, self.width)
 
 
 CURVATURE_BASELINE_PX = 8
 NORMAL_SMOOTHING_PX = 9
 
 
-def curvature(position: np.ndarray, normal: np.ndarray, kind_real: np.ndarray) -> np.ndarray:
-    """|kappa| (rad / m): normal change per metre, the larger over the two image axes, taken
-    between neighbours of the same kind; 0 where no neighbour qualifies.
+def curvature(grid: PixelGrid, position, normal, kind_real):
+    """|kappa| (rad / m, mi.Float): normal change per metre, the larger over the two image
+    axes, the smaller of the two sides along each, taken between neighbours of the same kind
+    (``kind_real``, mi.Bool); 0 where no neighbour qualifies. ``position``: world metres.
 
     Single-frame depth-sensor normals are noisy (a few degrees per pixel, which would read as
     curvatures of tens of rad / m), so the normals are first box-averaged over 9 x 9 pixels
     and differenced over an 8-pixel baseline: noise falls as 1 / baseline, true curvature
     does not depend on it.
     """
-    from scipy.ndimage import uniform_filter
-
-    smooth = np.stack([uniform_filter(normal[..., i], NORMAL_SMOOTHING_PX, mode="nearest") for i in range(3)], -1)
-    smooth /= np.maximum(_norm3(smooth), 1e-12)[..., None]
-    kappas = []
+    smooth, = grid.box([normal], NORMAL_SMOOTHING_PX)
+    smooth = smooth / dr.maximum(dr.norm(smooth), 1e-12)
+    dr.eval(smooth)
+    kappa = dr.zeros(mi.Float, dr.width(kind_real))
     for axis in (0, 1):
-        same = kind_real == np.roll(kind_real, -CURVATURE_BASELINE_PX, axis=axis)
-        rate = _one_sided_rate(smooth, position, same, axis, CURVATURE_BASELINE_PX)
-        kappas.append(np.where(np.isfinite(rate), rate, 0.0))
-    return np.maximum(*kappas).astype(np.float32)
+        rate = dr.full(mi.Float, dr.inf, dr.width(kind_real))
+        for k in (CURVATURE_BASELINE_PX, -CURVATURE_BASELINE_PX):
+            j, inside = grid.neighbour(k, axis)
+            d_normal = dr.norm(dr.gather(mi.Vector3f, smooth, j, inside) - smooth)
+            d_position = dr.norm(dr.gather(mi.Vector3f, position, j, inside) - position)
+            good = inside & (dr.gather(mi.Bool, kind_real, j, inside) == kind_real) & (d_position > 1e-6)
+            rate = dr.select(good, dr.minimum(rate, d_normal / d_position), rate)
+        kappa = dr.maximum(kappa, dr.select(dr.isfinite(rate), rate, 0.0))
+    return kappa
 
 
 LAMBDA_SMOOTHING_PX = 5
 
 
-def occluder_slope(lambda_max: np.ndarray) -> np.ndarray:
-    """lambda (1 / m) per pixel from a buffer of max over rays of cos^2(theta) / z (the
-    flatland cos^2(theta_occ) / z of each ray that hit; 0 where none did).
+def occluder_slopes(grid: PixelGrid, lambda_max: dict) -> dict:
+    """lambda (1 / m, mi.Float) per pixel from each buffer of max over rays of cos^2(theta) / z
+    (the flatland cos^2(theta_occ) / z of each ray that hit; 0 where none did).
 
     A pixel's maximum over 16 rays is a noisy statistic (one grazing ray that meets a bump
     of the depth map sets it), so lambda is averaged over 5 x 5 pixels (a median was
-    measured no better, 0.00648 vs 0.00665 composite RMSE on the demo, and costs ~0.1 s per
-    buffer at 640 x 480 on 2 cores).
+    measured no better, 0.00648 vs 0.00665 composite RMSE on the demo).
     """
-    from scipy.ndimage import uniform_filter
-
-    return uniform_filter(np.asarray(lambda_max, np.float32), LAMBDA_SMOOTHING_PX, mode="nearest")
+    return dict(zip(lambda_max, grid.box(list(lambda_max.values()), LAMBDA_SMOOTHING_PX)))
 
 
-def _slope_buffer(buffers: dict, name: str) -> np.ndarray:
-    """A lambda_*_max buffer as is; a minimum-distance buffer as 1 / z (cos^2 taken as 1).
+def slope_buffer(name: str, b):
+    """A lambda_*_max buffer as is; a minimum-distance buffer (metres) as 1 / z (cos^2 taken
+    as 1).
 
     The glossy lobe gathers light around the mirror direction, not the normal, so the
     normal's cos^2 would understate its occluders: it keeps the conservative 1 / z_min
     (with cos^2 the glossy scene's RMSE rose from 0.0104 to 0.0115)."""
-    b = buffers[name]
     if name.startswith("dist_"):
-        return np.where(np.isfinite(b), 1.0 / np.maximum(b, 1e-3), 0.0).astype(np.float32)
+        return dr.select(dr.isfinite(b), 1.0 / dr.maximum(b, 1e-3), 0.0)
     return b
 
 
@@ -258,15 +282,27 @@ def lobe_band(exponents: np.ndarray) -> np.ndarray:
     return brho
 
 
-def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: FilterSettings,
-                direct_band: DirectBand, brho: np.ndarray) -> dict[str, np.ndarray]:
-    """Omega (rad / m) per pixel for every filtered buffer; ``brho``: ``lobe_band`` of the
-    Phong exponents."""
-    pos, nrm = buffers["position"], buffers["normal"]
-    kind_real = buffers["M"] >= 0.5
-    kappa = curvature(pos, nrm, kind_real)
-    d_cam = _norm3(pos - camera_pos)
-    slopes = {d: occluder_slope(_slope_buffer(buffers, d)) for d in {v[1] for v in BUFFER_BANDS.values()}}
+# The tracer buffers the band and filter stage reads (besides BUFFER_BANDS' values).
+SURFACE_BUFFERS = ("M", "position", "normal", "position_r", "normal_r", "position_v", "normal_v")
+
+
+def filter_inputs(grid: PixelGrid, buffers: dict) -> dict:
+    """The tracer's numpy buffers the stage reads, as Dr.Jit arrays (one kernel)."""
+    names = {*SURFACE_BUFFERS, *BUFFER_BANDS, *(v[1] for v in BUFFER_BANDS.values())}
+    out = {k: grid.to_drjit(buffers[k]) for k in names}
+    out["brho"] = grid.to_drjit(lobe_band(buffers["phong_exponent"]))
+    dr.eval(out)
+    return out
+
+
+def pixel_bands(grid: PixelGrid, inputs: dict, be: float, camera_pos: np.ndarray, settings: FilterSettings,
+                direct_band: DirectBand) -> dict:
+    """Omega (rad / m, mi.Float) per pixel for every filtered buffer; ``inputs``:
+    ``filter_inputs``; ``camera_pos``: world metres."""
+    pos, brho = inputs["position"], inputs["brho"]
+    kappa = curvature(grid, pos, inputs["normal"], inputs["M"] >= 0.5)
+    d_cam = dr.norm(pos - mi.Vector3f(*map(float, camera_pos)))
+    slopes = occluder_slopes(grid, {d: slope_buffer(d, inputs[d]) for d in {v[1] for v in BUFFER_BANDS.values()}})
     by_model = {}  # buffers of one model and slope share their band (e.g. E_dir_rv, E_dir_v)
     for model, dist, _ in BUFFER_BANDS.values():
         if (model, dist) in by_model:
@@ -277,47 +313,80 @@ def pixel_bands(buffers: dict, be: float, camera_pos: np.ndarray, settings: Filt
         elif model == "indirect":
             omega = (kappa + 2 * lam) * settings.bf
         else:
-            omega = (kappa + lam) * be + (kappa + lam + 1.0 / np.maximum(d_cam, 1e-3)) * brho + lam * settings.bf
-        by_model[model, dist] = omega.astype(np.float32)
+            omega = (kappa + lam) * be + (kappa + lam + 1.0 / dr.maximum(d_cam, 1e-3)) * brho + lam * settings.bf
+        by_model[model, dist] = omega
     bands = {name: by_model[model, dist] for name, (model, dist, _) in BUFFER_BANDS.items()}
     # Each pair takes the higher of its two bands (the narrower filter, conservative for
     # both). Measured on the eval scenes, composite RMSE 0.0066 -> 0.0064 (desk), 0.021 ->
     # 0.014 (sun) against filtering each with its own band.
     for real_only, real_virtual in PAIRS:
-        paired = np.maximum(bands[real_only], bands[real_virtual])
+        paired = dr.maximum(bands[real_only], bands[real_virtual])
         bands[real_only], bands[real_virtual] = paired, paired
+    dr.eval(bands)
     return bands
 
 
-def normal_bands(direct_band: DirectBand, settings: FilterSettings, brho: np.ndarray) -> dict[str, np.ndarray | float]:
+def normal_bands(direct_band: DirectBand, settings: FilterSettings, brho) -> dict:
     """Band (rad^-1) of each filtered quantity as a function of the normal's direction: how
     fast it changes when a neighbour's normal turns (the kappa term of the flatland bound,
     for a normal that jumps rather than bends, e.g. across depth-sensor quantisation steps).
     Direct: the cosine-filtered environment (``DirectBand.unoccluded``: 2 for
-    brown_photostudio_06, 4 for quarry_01's sun); indirect: Bf; glossy: Brho(n)."""
-    per_model = {"direct": direct_band.unoccluded, "indirect": settings.bf, "glossy": brho}
+    brown_photostudio_06, 4 for quarry_01's sun); indirect: Bf; glossy: Brho(n) (``brho``,
+    per pixel)."""
+    per_model = {"direct": float(direct_band.unoccluded), "indirect": settings.bf, "glossy": brho}
     return {name: per_model[model] for name, (model, _, _) in BUFFER_BANDS.items()}
 
 
 NORMAL_BITS = 10
 
 
-def pack_normals(normal: np.ndarray) -> np.ndarray:
-    """Unit normals (..., 3) as one uint32 each, 10 bits per component (steps of 0.002, far
-    below the normal tolerance): one gather per neighbour instead of three."""
-    q = np.clip(np.rint((np.asarray(normal, np.float32) + 1.0) * (0.5 * (2**NORMAL_BITS - 1))), 0, 2**NORMAL_BITS - 1)
-    q = q.astype(np.uint32)
-    return q[..., 0] | (q[..., 1] << NORMAL_BITS) | (q[..., 2] << (2 * NORMAL_BITS))
+def pack_normals(normal):
+    """Unit normals (mi.Vector3f) as one mi.UInt32 each, 10 bits per component (steps of
+    0.002, far below the normal tolerance): one gather per neighbour instead of three."""
+    top = 2**NORMAL_BITS - 1
+    q = [mi.UInt32(dr.clip(dr.round((normal[i] + 1.0) * (0.5 * top)), 0, top)) for i in range(3)]
+    return q[0] | (q[1] << NORMAL_BITS) | (q[2] << (2 * NORMAL_BITS))
 
 
 def unpack_normals(packed):
-    """Dr.Jit inverse of ``pack_normals`` (not renormalised: |n| is within 0.3 % of 1)."""
-    import mitsuba as mi
-
+    """Inverse of ``pack_normals`` (not renormalised: |n| is within 0.3 % of 1)."""
     mask = 2**NORMAL_BITS - 1
     scale = 2.0 / mask
     return mi.Vector3f(mi.Float(packed & mask) * scale - 1.0, mi.Float((packed >> NORMAL_BITS) & mask) * scale - 1.0,
                        mi.Float((packed >> (2 * NORMAL_BITS)) & mask) * scale - 1.0)
+
+
+# Filter inputs are gathered as half floats, two per 32-bit word: the passes are bound by
+# their gathers (12 per tap for the real pairs), and 11 bits of mantissa (relative error
+# <= 2^-11, far below the Monte Carlo noise) are enough for a sum over tens of neighbours.
+HALF_MAX = 2.0**15  # values are scaled by a power of two to below this (fp16's max: 65504)
+
+
+def half_scale(channels) -> float:
+    """A power of two that maps the channels' largest value into [2^14, 2^15): exact to
+    apply and undo, and it keeps fp16's range whatever the environment's units."""
+    top = max(float(dr.max(c)[0]) if dr.width(c) else 0.0 for c in channels)
+    return 1.0 if not top > 0 else 2.0 ** math.floor(math.log2(HALF_MAX / top) - 1e-9)
+
+
+def pack_halves(channels: list, scales: list) -> list:
+    """Non-negative mi.Float channels, each times its scale, as fp16 pairs in mi.UInt32
+    words (channel 2i in the low half of word i, 2i + 1 in the high half), rounded to
+    nearest. The fp16 bits are those of the fp32 value rebiased by 2^-112, shifted by 13."""
+    def bits(x, scale):
+        rebiased = dr.minimum(dr.maximum(x, 0.0) * (scale * 2.0**-112), 65504.0 * 2.0**-112)
+        return (dr.reinterpret_array(mi.UInt32, rebiased) + 0x1000) >> 13
+
+    halves = [bits(c, a) for c, a in zip(channels, scales)]
+    if len(halves) % 2:
+        halves.append(mi.UInt32(0))
+    return [lo | (hi << 16) for lo, hi in zip(halves[0::2], halves[1::2])]
+
+
+def unpack_half(word, high: bool):
+    """The fp16 value (still scaled) in the low or high half of packed mi.UInt32 words."""
+    half = (word >> 16) if high else (word & 0xFFFF)
+    return dr.reinterpret_array(mi.Float, half << 13) * 2.0**112
 
 
 def _per_array(arrays: dict, fn) -> dict:
@@ -331,44 +400,44 @@ def _per_array(arrays: dict, fn) -> dict:
 
 
 class AxisAlignedFilter:
-    """The separable screen-space passes as Dr.Jit kernels (same code on CPU and GPU)."""
+    """The bandwidth + filter stage as Dr.Jit kernels (same code on CPU and GPU): numpy
+    buffers in, numpy filtered buffers and AOVs out."""
 
-    def __init__(self, intrinsics, camera_pos, settings: FilterSettings | None = None):
+    def __init__(self, intrinsics, camera_pos, direct_band: DirectBand, settings: FilterSettings | None = None):
         self.intr = intrinsics
         self.camera_pos = np.asarray(camera_pos, np.float64)
+        self.direct_band = direct_band
         self.settings = settings or FilterSettings()
 
-    def metres_per_px(self, buffers: dict) -> np.ndarray:
-        """Footprint of a pixel at the visible surface (metres), for a fronto-parallel view."""
-        return _norm3(buffers["position"] - self.camera_pos) / (0.5 * (self.intr.fx + self.intr.fy))
-
-    def sigmas_px(self, bands: dict, metres_per_px: np.ndarray) -> dict[str, np.ndarray]:
-        """Gaussian sigma in pixels per buffer: sigma_world / (metres per pixel there)."""
-        s = self.settings
-        cap = s.max_radius_px / s.radius_in_sigmas
-        return _per_array(bands, lambda b: np.minimum(s.width_factor / np.maximum(b, 1e-6) / np.maximum(metres_per_px, 1e-6),
-                                                      cap).astype(np.float32))
-
-    def __call__(self, buffers: dict, bands: dict, angular: dict) -> tuple[dict, dict]:
+    def __call__(self, buffers: dict) -> tuple[dict, dict]:
         """Filtered copies of the BUFFER_BANDS buffers, and the AOVs (band, sigma_px)."""
-        import drjit as dr
-        import mitsuba as mi
+        grid = PixelGrid(*buffers["M"].shape)
+        inputs = filter_inputs(grid, buffers)
+        bands = pixel_bands(grid, inputs, self.direct_band.be, self.camera_pos, self.settings, self.direct_band)
+        angular = normal_bands(self.direct_band, self.settings, inputs["brho"])
+        filtered, sig_px = self.filter(grid, inputs, bands, angular)
+        aovs = {**_per_array({f"band_{k}": bands[k] for k in BUFFER_BANDS}, grid.to_numpy),
+                **_per_array({f"sigma_px_{k}": sig_px[k] for k in BUFFER_BANDS}, grid.to_numpy)}
+        return {k: grid.to_numpy(v) for k, v in filtered.items()}, aovs
 
+    def filter(self, grid: PixelGrid, inputs: dict, bands: dict, angular: dict) -> tuple[dict, dict]:
+        """The separable passes over ``inputs`` (``filter_inputs``) with per-pixel ``bands``
+        (rad / m) and normal bands ``angular`` (rad^-1): (filtered mi.Vector3f per buffer,
+        sigma in pixels per buffer)."""
         s = self.settings
-        h, w = buffers["M"].shape
-        metres_per_px = self.metres_per_px(buffers)
-        sig_px = self.sigmas_px(bands, metres_per_px)
-        flat = lambda a: mi.Float(np.ascontiguousarray(a, np.float32).ravel())  # noqa: E731
-        values = {k: [flat(buffers[k][..., c]) for c in range(3)] for k in BUFFER_BANDS}
+        cam = mi.Vector3f(*map(float, self.camera_pos))
+        metres_per_px = dr.norm(inputs["position"] - cam) / (0.5 * (self.intr.fx + self.intr.fy))
+        cap = s.max_radius_px / s.radius_in_sigmas
+        sig_px = _per_array(bands, lambda b: dr.minimum(s.width_factor / dr.maximum(b, 1e-6) / dr.maximum(metres_per_px, 1e-6), cap))
+        values = {k: [inputs[k][c] for c in range(3)] for k in BUFFER_BANDS}
         # Per quantity and pixel, the weight is exp(-d^2 / (2 sigma^2) - f (1 - n_i . n_j)): a
         # Gaussian in world distance d (m) and, with f = (B_n / k)^2, about one in the angle
         # between the normals (1 - cos = angle^2 / 2) of standard deviation k / B_n (rad).
-        inv2var = _per_array(sig_px, lambda sig: flat(0.5 / np.maximum(sig * metres_per_px, 1e-9) ** 2))
+        inv2var = _per_array(sig_px, lambda sig: 0.5 / dr.square(dr.maximum(sig * metres_per_px, 1e-9)))
         width = {k: s.normal_width_glossy if BUFFER_BANDS[k][0] == "glossy" else s.normal_width for k in BUFFER_BANDS}
-        falloff = {k: float((angular[k] / width[k]) ** 2) if np.isscalar(angular[k])
-                   else flat((np.asarray(angular[k], np.float32) / width[k]) ** 2) for k in BUFFER_BANDS}
-        footprint = flat(metres_per_px)
-        m = buffers["M"].ravel()
+        falloff = {k: (angular[k] / width[k]) ** 2 if isinstance(angular[k], float) else dr.square(angular[k] / width[k])
+                   for k in BUFFER_BANDS}
+        m = inputs["M"]
         # Real buffers are filtered over the pixels holding real samples, virtual ones over
         # those holding virtual samples, each on the surface of its own kind: a silhouette
         # pixel's real samples lie on the real surface behind the edge and pool with their
@@ -376,45 +445,44 @@ class AxisAlignedFilter:
         # silhouette pixels held 16 % of the demo's squared error).
         for kind, holds, suffix in (("real", m > 0, "r"), ("virtual", m < 1, "v")):
             names = [k for k, v in BUFFER_BANDS.items() if v[2] == kind]
-            lanes = np.flatnonzero(holds)
-            if lanes.size == 0:
+            lanes = dr.compress(holds)
+            if dr.width(lanes) == 0:
                 continue
             # The neighbour's depth along its ray (m), NaN where it holds no sample of this
             # kind (NaN fails every comparison); its normal, packed.
-            depth = _norm3(buffers[f"position_{suffix}"] - self.camera_pos).ravel()
-            key = flat(np.where(holds, depth, np.nan))
-            nrm = mi.UInt32(pack_normals(buffers[f"normal_{suffix}"]).ravel())
-            sigma = np.max(np.stack([sig_px[k].ravel()[lanes] for k in names]), axis=0)
-            taps = mi.Int32(np.minimum(np.ceil(s.radius_in_sigmas * sigma), s.max_radius_px).astype(np.int32))
+            key = dr.select(holds, dr.norm(inputs[f"position_{suffix}"] - cam), dr.nan)
+            nrm = pack_normals(inputs[f"normal_{suffix}"])
+            sigma = dr.gather(mi.Float, functools.reduce(dr.maximum, [sig_px[k] for k in names]), lanes)
+            taps = mi.Int32(dr.minimum(dr.ceil(s.radius_in_sigmas * sigma), s.max_radius_px))
             kernels = [(inv2var[k], falloff[k]) for k in names]
-            centre = mi.Int32(lanes.astype(np.int32))
-            step_m = dr.gather(mi.Float, footprint, centre)
+            centre = mi.Int32(lanes)
+            step_m = dr.gather(mi.Float, metres_per_px, lanes)
+            dr.eval(key, nrm, taps, step_m, kernels)
+            scales = [half_scale(values[k]) for k in names]
             for axis in (0, 1):
-                values = self._pass(values, names, kernels, centre, key, step_m, taps, nrm, axis, w, h)
-        dr.eval(values)
-        filtered = {k: np.stack([np.asarray(v, np.float32) for v in values[k]], -1).reshape(h, w, 3) for k in BUFFER_BANDS}
-        aovs = {**{f"band_{k}": bands[k] for k in BUFFER_BANDS}, **{f"sigma_px_{k}": sig_px[k] for k in BUFFER_BANDS}}
-        return filtered, aovs
+                values = self._pass(values, names, scales, kernels, centre, key, step_m, taps, nrm, axis, grid)
+        filtered = {k: mi.Vector3f(*values[k]) for k in BUFFER_BANDS}
+        dr.eval(filtered)
+        return filtered, sig_px
 
-    def _pass(self, values, names, kernels, lanes, key, step_m, taps, nrm, axis, width, height):
+    def _pass(self, values, names, scales, kernels, lanes, key, step_m, taps, nrm, axis, grid: PixelGrid):
         """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels
         ``lanes``; ``names[i]`` uses the kernel ``kernels[i]`` = (1 / (2 sigma^2) in m^-2, normal
-        falloff f), per pixel or constant. ``key``: depth along the ray (m) on this kind's
+        falloff f), per pixel or constant, its neighbours read as fp16 scaled by ``scales[i]``. ``key``: depth along the ray (m) on this kind's
         surface, NaN where the pixel holds no sample of it; ``step_m``: the centre's pixel footprint (m); ``nrm``: packed normals.
         The world distance to a neighbour k pixels away is taken as sqrt((k step)^2 + dz^2),
         dz the depth difference: exact for a plane seen at any slant to first order, and it
         spares gathering positions. Returns full-size arrays with the centres replaced."""
-        import drjit as dr
-        import mitsuba as mi
-
         s = self.settings
-        coord = lanes % width if axis == 0 else lanes // width
-        extent, step = (width, 1) if axis == 0 else (height, width)
+        coord = lanes % grid.width if axis == 0 else lanes // grid.width
+        extent, step = (grid.width, 1) if axis == 0 else (grid.height, grid.width)
         key_i = dr.gather(mi.Float, key, lanes)
         nrm_i = unpack_normals(dr.gather(mi.UInt32, nrm, lanes))
         tolerance = s.depth_tolerance * dr.abs(key_i)
         kernels_i = [(dr.gather(mi.Float, a, lanes), f if isinstance(f, float) else dr.gather(mi.Float, f, lanes))
                      for a, f in kernels]
+        words = pack_halves([values[name][ch] for name in names for ch in range(3)], [a for a in scales for _ in range(3)])
+        dr.eval(words)
 
         def cond(k, *acc):
             return k <= taps
@@ -431,11 +499,13 @@ class AxisAlignedFilter:
             d2 = lateral * lateral + dz * dz
             turn = 1.0 - cos_ij
             acc = list(acc)
-            for g, name in enumerate(names):
+            neighbour = [dr.gather(mi.UInt32, word, j, ok) for word in words]
+            for g in range(len(names)):
                 a, f = kernels_i[g]
                 wgt = dr.select(ok, dr.exp(-d2 * a - f * turn), 0.0)
                 for ch in range(3):
-                    acc[4 * g + ch] = acc[4 * g + ch] + wgt * dr.gather(mi.Float, values[name][ch], j, ok)
+                    i = 3 * g + ch
+                    acc[4 * g + ch] = dr.fma(wgt, unpack_half(neighbour[i // 2], i % 2 == 1), acc[4 * g + ch])
                 acc[4 * g + 3] = acc[4 * g + 3] + wgt
             return (k + 1, *acc)
 
@@ -448,7 +518,8 @@ class AxisAlignedFilter:
             for ch in range(3):
                 full = mi.Float(values[name][ch])  # scatter copies on write: the input stays intact
                 centre = dr.gather(mi.Float, values[name][ch], lanes)
-                dr.scatter(full, dr.select(wsum > 0, out[1 + 4 * g + ch] / dr.maximum(wsum, 1e-30), centre), lanes)
+                mean = out[1 + 4 * g + ch] / dr.maximum(wsum * scales[g], 1e-30)
+                dr.scatter(full, dr.select(wsum > 0, mean, centre), lanes)
                 new.append(full)
             result[name] = new
         return result

@@ -12,7 +12,7 @@ import numpy as np
 
 from .composite import composite, estimate_exposure
 from .envmap import EnvSampler
-from .filter import AxisAlignedFilter, DirectBand, FilterSettings, environment_power, lobe_band, normal_bands, pixel_bands
+from .filter import AxisAlignedFilter, DirectBand, FilterSettings, environment_power
 from .realworld import RealWorldMap, Surface
 from .scene import Scene
 from .tracer import TraceSettings, trace
@@ -62,7 +62,8 @@ class Renderer:
         with timed(self.setup_timings, "environment_band"):
             self.direct_band = DirectBand(environment_power(scene.environment.radiance))
             self.env_band = self.direct_band.be
-        self.filter = AxisAlignedFilter(scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3], FilterSettings())
+        self.filter = AxisAlignedFilter(scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3], self.direct_band,
+                                        FilterSettings())
         with timed(self.setup_timings, "virtual_scene"):
             self.virtual = VirtualScene(scene.objects)
         with timed(self.setup_timings, "exposure"):
@@ -77,10 +78,7 @@ class Renderer:
 
     def filter_buffers(self, buffers: dict) -> tuple[dict, dict]:
         """Bandwidth + filter stage: (filtered irradiance buffers, band / sigma AOVs)."""
-        brho = lobe_band(buffers["phong_exponent"])
-        bands = pixel_bands(buffers, self.env_band, self.scene.capture.cam_to_world[:3, 3], self.filter.settings,
-                            self.direct_band, brho)
-        return self.filter(buffers, bands, normal_bands(self.direct_band, self.filter.settings, brho))
+        return self.filter(buffers)
 
     def render(self, seed: int | None = None, filtered: bool = True, aa: int | None = None,
                secondary: int | None = None) -> Frame:
