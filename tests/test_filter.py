@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -12,6 +14,8 @@ from mixray.filter import BUFFER_BANDS, PixelGrid, curvature, environment_band
 from mixray.scene import Scene
 from mixray.synthetic import plane_capture
 from mixray.tracer import TraceSettings
+
+EXAMPLES = os.path.join(os.path.dirname(__file__), "..", "examples", "desk")
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +71,8 @@ def test_nothing_leaks_across_the_real_virtual_boundary(plane_frame):
     out, _ = run_filter(r, b)
     for k, (_, _, kind) in BUFFER_BANDS.items():
         inside = ~virtual if kind == "real" else virtual
-        assert np.allclose(out[k][inside], 1.0 if kind == "real" else 5.0), k
+        # fp16 neighbours (2^-11 relative); one leaking 100 would add far more.
+        assert np.allclose(out[k][inside], 1.0 if kind == "real" else 5.0, rtol=2.0**-11 + 1e-6, atol=0), k
 
 
 def test_curvature_of_a_sphere_is_one_over_radius():
@@ -92,3 +97,33 @@ def test_environment_band_orders_soft_and_sharp_maps():
     assert environment_band(smooth) <= 2
     assert environment_band(sun) > 20
     assert environment_band(np.ones((h, w, 3), np.float32)) == 0  # a furnace has no band
+
+
+@pytest.mark.parametrize("kind", ["studio", "sun"])
+def test_irradiance_map_is_the_tables_unoccluded_irradiance(kind):
+    """D(n), which the direct buffers are demodulated by, against the table's sum at random
+    normals. Bilinear interpolation on the 5.6-degree grid (h = pi / 32) errs by h^2 / 8 of
+    the peak where D is smooth (0.12 % per axis) and by up to h / 4 of the peak next to a
+    point source's terminator, where the clamped cosine has a kink (2.5 %)."""
+    import mitsuba as mi
+
+    from mixray.backend import ensure_variant
+    from mixray.envmap import EnvSampler, IrradianceMap, constant_environment, load_environment
+
+    ensure_variant()
+    if kind == "studio":
+        env = load_environment(os.path.join(EXAMPLES, "brown_photostudio_06_1k.hdr"))
+    else:
+        env = constant_environment((0.05, 0.05, 0.05), size=(64, 128))
+        env.radiance[20, 30] = 5000.0
+    table = EnvSampler(env).table(seed=3)
+    d_map = IrradianceMap(table)
+    rng = np.random.default_rng(7)
+    n = rng.normal(size=(2000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    dirs, radiance, pdf = table.to_numpy()
+    want = np.maximum(n @ dirs.T, 0) @ (radiance / pdf[:, None]) / table.size
+    got = d_map(mi.Vector3f(n.T.astype(np.float32)))
+    got = np.stack([np.asarray(got[i]) for i in range(3)], -1)
+    tolerance = (0.003 if kind == "studio" else 0.03) * want.max()
+    assert np.max(np.abs(got - want)) < tolerance

@@ -241,3 +241,42 @@ class EnvTable:
             dr.gather(mi.Color3f, self.radiance, index),
             dr.gather(mi.Float, self.pdf, index),
         )
+
+
+class IrradianceMap:
+    """D(n): the irradiance (env radiance units x sr) the environment table delivers to a
+    surface of world normal n with nothing in the way, the expectation of the tracer's
+    direct estimator for an unoccluded pixel, tabulated once per map.
+
+    A grid of ROWS x COLS normals over world (theta = acos(n_z), phi = atan2(n_y, n_x)),
+    texel centres, each the table's mean of L cos / pdf; looked up bilinearly (phi wraps).
+    The grid's 5.6-degree spacing is far below the clamped cosine's smoothness.
+    """
+
+    ROWS, COLS = 32, 64
+
+    def __init__(self, table: EnvTable):
+        import mitsuba as mi
+
+        dirs, radiance, pdf = table.to_numpy()
+        theta = (np.arange(self.ROWS) + 0.5) / self.ROWS * np.pi
+        phi = (np.arange(self.COLS) + 0.5) / self.COLS * 2 * np.pi - np.pi
+        t, p = np.meshgrid(theta, phi, indexing="ij")
+        normals = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], -1).reshape(-1, 3)
+        grid = np.maximum(normals @ dirs.T, 0.0) @ (radiance / pdf[:, None]) / table.size
+        self.max = float(grid.max())
+        self.grid = mi.Float(grid.astype(np.float32).ravel())
+
+    def __call__(self, normal):
+        """D (mi.Color3f) for world unit normals (mi.Vector3f)."""
+        import drjit as dr
+        import mitsuba as mi
+
+        x = (dr.atan2(normal.y, normal.x) + np.pi) / (2 * np.pi) * self.COLS - 0.5
+        y = dr.acos(dr.clip(normal.z, -1.0, 1.0)) / np.pi * self.ROWS - 0.5
+        x0, y0 = dr.floor(x), dr.floor(y)
+        tx, ty = x - x0, y - y0
+        cols = [mi.UInt32((mi.Int32(x0) + d + self.COLS) % self.COLS) for d in (0, 1)]
+        rows = [mi.UInt32(dr.clip(mi.Int32(y0) + d, 0, self.ROWS - 1)) for d in (0, 1)]
+        texel = [[dr.gather(mi.Color3f, self.grid, r * self.COLS + c) for c in cols] for r in rows]
+        return dr.lerp(dr.lerp(texel[0][0], texel[0][1], tx), dr.lerp(texel[1][0], texel[1][1], tx), ty)

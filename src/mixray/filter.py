@@ -55,6 +55,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .envmap import IrradianceMap
+
 # buffer -> (band model, occluder-slope buffer, surface kind)
 BUFFER_BANDS = {
     "E_dir_r": ("direct", "lambda_dir_r_max", "real"),
@@ -72,11 +74,11 @@ PAIRS = (("E_dir_r", "E_dir_rv"), ("E_ind_r", "E_ind_rv"))
 
 @dataclass
 class FilterSettings:
-    width_factor: float = 3.0  # c in sigma = c / Omega
+    width_factor: float = 5.0  # c in sigma = c / Omega
     max_radius_px: int = 10
     radius_in_sigmas: float = 2.0
     normal_cos: float = math.cos(math.radians(20.0))
-    normal_width: float = 0.3  # k: the normal kernel's standard deviation is k / B_n (rad)
+    normal_width: float = 1.0  # k: the normal kernel's standard deviation is k / B_n (rad)
     normal_width_glossy: float = 0.7
     depth_tolerance: float = 0.05  # relative
     bf: float = 2.0  # clamped cosine, flatland.bf_cosine()
@@ -282,6 +284,10 @@ def lobe_band(exponents: np.ndarray) -> np.ndarray:
     return brho
 
 
+# D(n) is floored at this fraction of its largest value: a map that is black on one side
+# gives ~0 irradiance there, and the demodulated noise would be unbounded.
+DEMODULATION_FLOOR = 1e-3
+
 # The tracer buffers the band and filter stage reads (besides BUFFER_BANDS' values).
 SURFACE_BUFFERS = ("M", "position", "normal", "position_r", "normal_r", "position_v", "normal_v")
 
@@ -326,14 +332,14 @@ def pixel_bands(grid: PixelGrid, inputs: dict, be: float, camera_pos: np.ndarray
     return bands
 
 
-def normal_bands(direct_band: DirectBand, settings: FilterSettings, brho) -> dict:
+def normal_bands(settings: FilterSettings, brho) -> dict:
     """Band (rad^-1) of each filtered quantity as a function of the normal's direction: how
     fast it changes when a neighbour's normal turns (the kappa term of the flatland bound,
     for a normal that jumps rather than bends, e.g. across depth-sensor quantisation steps).
-    Direct: the cosine-filtered environment (``DirectBand.unoccluded``: 2 for
-    brown_photostudio_06, 4 for quarry_01's sun); indirect: Bf; glossy: Brho(n) (``brho``,
-    per pixel)."""
-    per_model = {"direct": float(direct_band.unoccluded), "indirect": settings.bf, "glossy": brho}
+    Indirect: Bf; glossy: Brho(n) (``brho``, per pixel); direct: 0, as it is filtered
+    demodulated by D(n), which takes the normal's effect out (with the kernel of the
+    cosine-filtered map's band kept, sun 0.0086 vs 0.0079)."""
+    per_model = {"direct": 0.0, "indirect": settings.bf, "glossy": brho}
     return {name: per_model[model] for name, (model, _, _) in BUFFER_BANDS.items()}
 
 
@@ -403,10 +409,12 @@ class AxisAlignedFilter:
     """The bandwidth + filter stage as Dr.Jit kernels (same code on CPU and GPU): numpy
     buffers in, numpy filtered buffers and AOVs out."""
 
-    def __init__(self, intrinsics, camera_pos, direct_band: DirectBand, settings: FilterSettings | None = None):
+    def __init__(self, intrinsics, camera_pos, direct_band: DirectBand, irradiance: IrradianceMap,
+                 settings: FilterSettings | None = None):
         self.intr = intrinsics
         self.camera_pos = np.asarray(camera_pos, np.float64)
         self.direct_band = direct_band
+        self.irradiance = irradiance
         self.settings = settings or FilterSettings()
 
     def __call__(self, buffers: dict) -> tuple[dict, dict]:
@@ -414,7 +422,7 @@ class AxisAlignedFilter:
         grid = PixelGrid(*buffers["M"].shape)
         inputs = filter_inputs(grid, buffers)
         bands = pixel_bands(grid, inputs, self.direct_band.be, self.camera_pos, self.settings, self.direct_band)
-        angular = normal_bands(self.direct_band, self.settings, inputs["brho"])
+        angular = normal_bands(self.settings, inputs["brho"])
         filtered, sig_px = self.filter(grid, inputs, bands, angular)
         aovs = {**_per_array({f"band_{k}": bands[k] for k in BUFFER_BANDS}, grid.to_numpy),
                 **_per_array({f"sigma_px_{k}": sig_px[k] for k in BUFFER_BANDS}, grid.to_numpy)}
@@ -458,9 +466,15 @@ class AxisAlignedFilter:
             centre = mi.Int32(lanes)
             step_m = dr.gather(mi.Float, metres_per_px, lanes)
             dr.eval(key, nrm, taps, step_m, kernels)
+            # Direct buffers are filtered demodulated, E / D(n): what is left is the occluders'
+            # effect, which a neighbour's turned normal no longer changes.
+            direct = [k for k in names if BUFFER_BANDS[k][0] == "direct"]
+            unoccluded = dr.maximum(self.irradiance(inputs[f"normal_{suffix}"]), DEMODULATION_FLOOR * self.irradiance.max)
+            values.update({k: [values[k][c] / unoccluded[c] for c in range(3)] for k in direct})
             scales = [half_scale(values[k]) for k in names]
             for axis in (0, 1):
                 values = self._pass(values, names, scales, kernels, centre, key, step_m, taps, nrm, axis, grid)
+            values.update({k: [values[k][c] * unoccluded[c] for c in range(3)] for k in direct})
         filtered = {k: mi.Vector3f(*values[k]) for k in BUFFER_BANDS}
         dr.eval(filtered)
         return filtered, sig_px

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .composite import composite, estimate_exposure
-from .envmap import EnvSampler
+from .envmap import EnvSampler, IrradianceMap
 from .filter import AxisAlignedFilter, DirectBand, FilterSettings, environment_power
 from .realworld import RealWorldMap, Surface
 from .scene import Scene
@@ -62,8 +62,9 @@ class Renderer:
         with timed(self.setup_timings, "environment_band"):
             self.direct_band = DirectBand(environment_power(scene.environment.radiance))
             self.env_band = self.direct_band.be
+            self.irradiance = IrradianceMap(self.table)
         self.filter = AxisAlignedFilter(scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3], self.direct_band,
-                                        FilterSettings())
+                                        self.irradiance, FilterSettings())
         with timed(self.setup_timings, "virtual_scene"):
             self.virtual = VirtualScene(scene.objects)
         with timed(self.setup_timings, "exposure"):
