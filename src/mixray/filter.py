@@ -371,7 +371,7 @@ HALF_MAX = 2.0**15  # values are scaled by a power of two to below this (fp16's 
 def half_scale(channels) -> float:
     """A power of two that maps the channels' largest value into [2^14, 2^15): exact to
     apply and undo, and it keeps fp16's range whatever the environment's units."""
-    top = max(float(dr.max(c)[0]) if dr.width(c) else 0.0 for c in channels)
+    top = float(dr.max(functools.reduce(dr.maximum, channels))[0])  # one reduction, one sync
     return 1.0 if not top > 0 else 2.0 ** math.floor(math.log2(HALF_MAX / top) - 1e-9)
 
 
@@ -470,8 +470,12 @@ class AxisAlignedFilter:
             # effect, which a neighbour's turned normal no longer changes.
             direct = [k for k in names if BUFFER_BANDS[k][0] == "direct"]
             unoccluded = dr.maximum(self.irradiance(inputs[f"normal_{suffix}"]), DEMODULATION_FLOOR * self.irradiance.max)
+            dr.eval(unoccluded)
             values.update({k: [values[k][c] / unoccluded[c] for c in range(3)] for k in direct})
-            scales = [half_scale(values[k]) for k in names]
+            dr.eval(values)
+            # One scale for the kind's buffers: fp16's precision is relative, so a buffer
+            # smaller than the largest loses nothing above 2^-14 of the largest's values.
+            scales = [half_scale([c for k in names for c in values[k]])] * len(names)
             for axis in (0, 1):
                 values = self._pass(values, names, scales, kernels, centre, key, step_m, taps, nrm, axis, grid)
             values.update({k: [values[k][c] * unoccluded[c] for c in range(3)] for k in direct})
