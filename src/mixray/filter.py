@@ -22,27 +22,42 @@ the flatland analysis (docs/fourier.md), with
   Brho(n) from the Phong exponent (flatland.brho_phong); the sign of kappa relative to the
   occluder is unknown per pixel, so |kappa - lambda| is bounded by |kappa| + lambda.
 
-Filter: per quantity a world-space Gaussian of standard deviation sigma = c / Omega (c = 3:
-the response exp(-(sigma omega)^2 / 2) is 0.01 at the estimate and 0.32 at a third of it;
-measured against a converged reference, composite RMSE desk 0.0056 / 0.0054 / 0.0054 and
-sun 0.0129 / 0.0129 / 0.0129 for c = 2 / 3 / 4, glossy 0.0091 / 0.0097 / 0.0104: most
-pixels sit at the radius clamp), times a kernel in the angle between the
-normals of standard deviation k / B_n, B_n the quantity's band as a function of the
-normal's direction (``normal_bands``): a normal that jumps (depth-sensor quantisation
-steps, a curved virtual surface) changes the irradiance by as much as the band says, which
-a fixed normal threshold ignores. k = 0.3 (0.7 for the glossy lobe), measured on the three
-eval-filter scenes: sun 0.0129 -> 0.0102 (dE variant: k = 0.5 0.0114, 0.7 0.0122), desk 0.0054 ->
-0.0057, glossy 0.0097 -> 0.0082 (before MIS; k = 0.3 for the lobe: 0.0107). Two separable
-screen-space passes (rows, then columns). A neighbour counts
-only if it holds samples of the quantity's kind (real where M > 0, virtual where M < 1)
-and, on that kind's surface (the ``position_r`` / ``normal_r`` or ``_v`` buffers), its
-normal is within 20 degrees and its depth within 5 %: a silhouette pixel's real samples
-pool with the real surface around it (measured: desk 0.0057 -> 0.0054, its silhouette
-pixels' share of the squared error 16 % -> 7 %; sun 0.0102 -> 0.0100; glossy 0.0061 ->
-0.0059). The taps reach 2 sigma, clamped to ``max_radius_px`` = 10 pixels (2.5 sigma and
-12 pixels measured the same RMSE with 20 % more taps; a 2 x 2 coarse level for the wide
-kernels measured 10 % worse RMSE: cells average across the normal kernel). Textures
-multiply after filtering (composite stage).
+Demodulation: the direct buffers are filtered as E / D(n), D the environment table's
+irradiance on an unoccluded surface of normal n (``envmap.IrradianceMap``, the expectation
+of the tracer's direct estimator there), and multiplied by the centre's D afterwards. What
+is left is the occluders' effect, which a neighbour's turned normal (depth-sensor
+quantisation steps, a curved virtual surface) no longer changes; without it those steps
+printed as stripes through the filtered shadows. Measured with the rest as before: sun
+0.0100 -> 0.0086, desk 0.0054 -> 0.0054; with the direct normal kernel dropped as well
+(below), sun 0.0079, desk 0.0052.
+
+Filter: per quantity a world-space Gaussian of standard deviation sigma = c / Omega. The
+response exp(-(sigma omega)^2 / 2) is exp(-c^2 / 2) at the estimate Omega; the estimate
+overstates the measured 99 % band by a median 1.8x in flatland (2.3x diffuse) and the 3D
+direct band sits at the support bound (3.7x), so c = 5 puts the 1 % point of the response
+near Omega / 1.7, the band a typical pixel has. Measured (composite RMSE, sun / desk /
+glossy): c = 2.5 0.0083 / 0.0051 / -, 3 0.0079 / 0.0051 / 0.0059, 4 0.0075 / 0.0050 / -,
+5 0.0072 / 0.0050 / 0.0059, 7 0.0071 / 0.0051 / 0.0060. Times a kernel in the angle between
+the normals of standard deviation k / B_n, B_n the quantity's band as a function of the
+normal's direction (``normal_bands``): Bf for the indirect buffers, with k = 1.0 (k = 0.3:
+desk 0.0052, sun 0.0080; 0.5: 0.0051, 0.0079; 1.0: 0.0051, 0.0079; 3.0: 0.0051, 0.0079, so
+the bound overstates how the bounce light turns with the normal); Brho for the glossy lobe
+with k = 0.7 (glossy 0.0097 -> 0.0082 before MIS; k = 0.3: 0.0107); none for the
+demodulated direct buffers. Two separable screen-space passes (rows, then columns). A
+neighbour counts only if it holds samples of the quantity's kind (real where M > 0, virtual
+where M < 1) and, on that kind's surface (the ``position_r`` / ``normal_r`` or ``_v``
+buffers), its normal is within 20 degrees and its depth within 5 %: a silhouette pixel's
+real samples pool with the real surface around it (measured: desk 0.0057 -> 0.0054, its
+silhouette pixels' share of the squared error 16 % -> 7 %; sun 0.0102 -> 0.0100; glossy
+0.0061 -> 0.0059; 35 and 50 degrees now: desk 0.0050 both). The taps reach 2 sigma, clamped
+to ``max_radius_px`` = 10 pixels (14 pixels, at c = 3: desk 0.0052 -> 0.0051, sun 0.0080 ->
+0.0079, with 40 % more taps; a
+2 x 2 coarse level for the wide kernels measured 10 % worse RMSE: cells average across the
+normal kernel). Neighbours are read as fp16 pairs (``pack_halves``). Textures multiply after
+filtering (composite stage).
+
+Everything from the tracer's buffers on runs as Dr.Jit kernels over one lane per pixel
+(``PixelGrid``), the same code on CPU and GPU; NumPy only carries the buffers in and out.
 """
 
 from __future__ import annotations
