@@ -29,7 +29,7 @@ is left is the occluders' effect, which a neighbour's turned normal (depth-senso
 quantisation steps, a curved virtual surface) no longer changes; without it those steps
 printed as stripes through the filtered shadows. Measured with the rest as before: sun
 0.0100 -> 0.0086, desk 0.0054 -> 0.0054; with the direct normal kernel dropped as well
-(below), sun 0.0079, desk 0.0052.
+(below), sun 0.0080, desk 0.0052.
 
 Filter: per quantity a world-space Gaussian of standard deviation sigma = c / Omega. The
 response exp(-(sigma omega)^2 / 2) is exp(-c^2 / 2) at the estimate Omega; the estimate
@@ -353,7 +353,7 @@ def normal_bands(settings: FilterSettings, brho) -> dict:
     for a normal that jumps rather than bends, e.g. across depth-sensor quantisation steps).
     Indirect: Bf; glossy: Brho(n) (``brho``, per pixel); direct: 0, as it is filtered
     demodulated by D(n), which takes the normal's effect out (with the kernel of the
-    cosine-filtered map's band kept, sun 0.0086 vs 0.0079)."""
+    cosine-filtered map's band kept, sun 0.0086 vs 0.0080)."""
     per_model = {"direct": 0.0, "indirect": settings.bf, "glossy": brho}
     return {name: per_model[model] for name, (model, _, _) in BUFFER_BANDS.items()}
 
