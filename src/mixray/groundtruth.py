@@ -13,7 +13,8 @@ names the virtual objects, the environment and the camera; the real geometry liv
 Phong: Mitsuba has no modified-Phong BSDF, so ``PhongBSDF`` (registered as
 ``mixray_phong``) implements the one the tracer uses, f = k_d / pi + k_s (n + 2) / (2 pi)
 cos^n(alpha), alpha between the light direction and the mirror of the view direction,
-sampled as the tracer samples it (half cosine, half lobe).
+sampled as a mixture of the cosine and the lobe like the tracer's (half and half here:
+the ground truth only needs to be unbiased).
 
 Conventions shared with the renderer: world = OpenCV-style frame (metres, y down); our
 camera pixel centres at integer (u, v); environment frame as in envmap.py.

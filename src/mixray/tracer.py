@@ -10,9 +10,12 @@ Estimators (E = irradiance, env radiance units; a white furnace of radiance L gi
 * direct, per secondary sample: L_env cos(theta) / pdf for a table sample (lines 15-25);
 * indirect: L_ind cos(theta) / pdf for the BRDF-sampled direction. Diffuse surfaces use a
   cosine hemisphere (the weight is pi, as Algorithm 1's ``E += L_ind`` implies up to that
-  constant); glossy virtual surfaces use a one-sample mixture, half cosine, half Phong lobe,
-  with the mixture pdf, so both the diffuse irradiance and the glossy radiance stay
-  unbiased. Escaped indirect rays add nothing (environment light is counted in direct).
+  constant); glossy virtual surfaces use a one-sample mixture, a quarter cosine, three
+  quarters Phong lobe, with the mixture pdf, so both the diffuse irradiance and the glossy
+  radiance stay unbiased. The lobe gets the larger share because its radiance is what
+  limits a glossy object after filtering (glossy scene: a converged L_glossy takes the
+  filtered composite's RMSE from 0.0059 to 0.0043, converged E_dir_v and E_ind_v only to
+  0.0058); lobe shares 0.5 / 0.75 / 0.9 measured 0.00592 / 0.00573 / 0.00581. Escaped indirect rays add nothing (environment light is counted in direct).
 * a virtual indirect hit is shaded diffusely by one secondary shadow ray towards a table
   sample, tested against virtual and real geometry; a real (screen-space) hit takes its
   radiance from the camera image, L_cam / exposure.
@@ -47,7 +50,7 @@ class TraceSettings:
     aa: int = 4  # primary (anti-aliasing) samples per pixel
     secondary: int = 4  # secondary samples per primary sample
     seed: int = 0
-    lobe_probability: float = 0.5  # share of Phong-lobe directions on glossy virtual surfaces
+    lobe_probability: float = 0.75  # share of Phong-lobe directions on glossy virtual surfaces
 
 
 def _offset(pos, n, dist):
