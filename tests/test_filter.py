@@ -127,3 +127,37 @@ def test_irradiance_map_is_the_tables_unoccluded_irradiance(kind):
     got = np.stack([np.asarray(got[i]) for i in range(3)], -1)
     tolerance = (0.003 if kind == "studio" else 0.03) * want.max()
     assert np.max(np.abs(got - want)) < tolerance
+
+
+def test_glossy_map_is_the_lobe_filtered_environment():
+    """G(r), which L_glossy is demodulated by, for a Phong lobe of exponent n (standard
+    deviation ~ 1 / sqrt(n) rad). Its errors: the midpoint quadrature over texels of size h
+    (h^2 n / 24 per axis, relative) and the grid's bilinear lookup (h^2 n / 8). A furnace
+    must give (n + 2) / (n + 1) everywhere; a real map the full-resolution sum."""
+    import mitsuba as mi
+
+    from mixray.backend import ensure_variant
+    from mixray.envmap import GlossyMap, constant_environment, latlong_to_direction, load_environment
+
+    ensure_variant()
+    n = 32.0
+    rng = np.random.default_rng(0)
+    r = rng.normal(size=(60, 3))
+    r /= np.linalg.norm(r, axis=1, keepdims=True)
+    probe = mi.Vector3f(r.T.astype(np.float32))
+
+    def bound(h_map, h_grid=np.pi / 64):
+        return 2 * h_map**2 * n / 24 + h_grid**2 * n / 8
+
+    furnace = np.asarray(GlossyMap(constant_environment(size=(32, 64)), n)(probe)[0])
+    assert np.max(np.abs(furnace / ((n + 2) / (n + 1)) - 1)) < bound(np.pi / 32)
+
+    env = load_environment(os.path.join(EXAMPLES, "brown_photostudio_06_1k.hdr"), rotation=(10, 40, 0))
+    got = GlossyMap(env, n)(probe)
+    got = np.stack([np.asarray(got[i]) for i in range(3)], -1)
+    h, w = env.radiance.shape[:2]
+    v, u = np.meshgrid((np.arange(h) + 0.5) / h, (np.arange(w) + 0.5) / w, indexing="ij")
+    d = np.stack(latlong_to_direction(u.ravel(), v.ravel()), -1) @ np.asarray(env.env_to_world).T
+    solid_angle = (np.sin(np.pi * v) * (np.pi / h) * (2 * np.pi / w)).ravel()
+    want = np.maximum(r @ d.T, 0) ** n @ (env.radiance.reshape(-1, 3) * solid_angle[:, None]) * (n + 2) / (2 * np.pi)
+    assert np.max(np.abs(got - want)) < bound(np.pi / 64) * want.max()

@@ -121,8 +121,9 @@ def latlong_to_direction(u, v):
     """Environment-frame unit direction for lat-long coordinates (numpy or Dr.Jit arrays)."""
     import drjit as dr
 
+    m = np if isinstance(u, np.ndarray) else dr
     theta, phi = np.pi * v, 2 * np.pi * (u - 0.5)
-    st, ct, sp, cp = dr.sin(theta), dr.cos(theta), dr.sin(phi), dr.cos(phi)
+    st, ct, sp, cp = m.sin(theta), m.cos(theta), m.sin(phi), m.cos(phi)
     return st * sp, -ct, st * cp
 
 
@@ -243,40 +244,76 @@ class EnvTable:
         )
 
 
-class IrradianceMap:
-    """D(n): the irradiance (env radiance units x sr) the environment table delivers to a
-    surface of world normal n with nothing in the way, the expectation of the tracer's
-    direct estimator for an unoccluded pixel, tabulated once per map.
+class DirectionGrid:
+    """A function of world direction tabulated on ``rows`` x 2 ``rows`` texel centres over
+    (theta = acos(d_z), phi = atan2(d_y, d_x)) and looked up bilinearly (phi wraps)."""
 
-    A grid of ROWS x COLS normals over world (theta = acos(n_z), phi = atan2(n_y, n_x)),
-    texel centres, each the table's mean of L cos / pdf; looked up bilinearly (phi wraps).
-    The grid's 5.6-degree spacing is far below the clamped cosine's smoothness.
-    """
+    def __init__(self, rows: int):
+        self.rows, self.cols = rows, 2 * rows
 
-    ROWS, COLS = 32, 64
+    def directions(self) -> np.ndarray:
+        """The texel centres' world unit directions, (rows * cols) x 3, row-major."""
+        theta = (np.arange(self.rows) + 0.5) / self.rows * np.pi
+        phi = (np.arange(self.cols) + 0.5) / self.cols * 2 * np.pi - np.pi
+        t, p = np.meshgrid(theta, phi, indexing="ij")
+        return np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], -1).reshape(-1, 3)
 
-    def __init__(self, table: EnvTable):
+    def set_values(self, values: np.ndarray) -> None:
+        """Texel values, (rows * cols) x 3, in ``directions`` order."""
         import mitsuba as mi
 
-        dirs, radiance, pdf = table.to_numpy()
-        theta = (np.arange(self.ROWS) + 0.5) / self.ROWS * np.pi
-        phi = (np.arange(self.COLS) + 0.5) / self.COLS * 2 * np.pi - np.pi
-        t, p = np.meshgrid(theta, phi, indexing="ij")
-        normals = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], -1).reshape(-1, 3)
-        grid = np.maximum(normals @ dirs.T, 0.0) @ (radiance / pdf[:, None]) / table.size
-        self.max = float(grid.max())
-        self.grid = mi.Float(grid.astype(np.float32).ravel())
+        self.max = float(values.max())
+        self.values = mi.Float(values.astype(np.float32).ravel())
 
-    def __call__(self, normal):
-        """D (mi.Color3f) for world unit normals (mi.Vector3f)."""
+    def __call__(self, d):
+        """The tabulated function (mi.Color3f) along world unit directions (mi.Vector3f)."""
         import drjit as dr
         import mitsuba as mi
 
-        x = (dr.atan2(normal.y, normal.x) + np.pi) / (2 * np.pi) * self.COLS - 0.5
-        y = dr.acos(dr.clip(normal.z, -1.0, 1.0)) / np.pi * self.ROWS - 0.5
+        x = (dr.atan2(d.y, d.x) + np.pi) / (2 * np.pi) * self.cols - 0.5
+        y = dr.acos(dr.clip(d.z, -1.0, 1.0)) / np.pi * self.rows - 0.5
         x0, y0 = dr.floor(x), dr.floor(y)
         tx, ty = x - x0, y - y0
-        cols = [mi.UInt32((mi.Int32(x0) + d + self.COLS) % self.COLS) for d in (0, 1)]
-        rows = [mi.UInt32(dr.clip(mi.Int32(y0) + d, 0, self.ROWS - 1)) for d in (0, 1)]
-        texel = [[dr.gather(mi.Color3f, self.grid, r * self.COLS + c) for c in cols] for r in rows]
+        cols = [mi.UInt32((mi.Int32(x0) + k + self.cols) % self.cols) for k in (0, 1)]
+        rows = [mi.UInt32(dr.clip(mi.Int32(y0) + k, 0, self.rows - 1)) for k in (0, 1)]
+        texel = [[dr.gather(mi.Color3f, self.values, r * self.cols + c) for c in cols] for r in rows]
         return dr.lerp(dr.lerp(texel[0][0], texel[0][1], tx), dr.lerp(texel[1][0], texel[1][1], tx), ty)
+
+
+class IrradianceMap(DirectionGrid):
+    """D(n): the irradiance (env radiance units x sr) the environment table delivers to a
+    surface of world normal n with nothing in the way, the expectation of the tracer's
+    direct estimator for an unoccluded pixel, tabulated once per map: each of 32 x 64 normals
+    holds the table's mean of L cos / pdf. The 5.6-degree spacing is far below the clamped
+    cosine's smoothness."""
+
+    def __init__(self, table: EnvTable):
+        super().__init__(32)
+        dirs, radiance, pdf = table.to_numpy()
+        self.set_values(np.maximum(self.directions() @ dirs.T, 0.0) @ (radiance / pdf[:, None]) / table.size)
+
+
+class GlossyMap(DirectionGrid):
+    """G(r): the radiance (env units) a modified-Phong lobe of exponent n about the mirror
+    direction r gathers from the environment with nothing in the way, (n + 2) / (2 pi)
+    integral of L(w) max(0, w . r)^n dw (the lobe's cosine with the normal left out),
+    tabulated once per map and exponent on 64 x 128 directions from the map averaged to
+    64 x 128 texels. The 2.8-degree spacing resolves lobes up to n ~ 100 (standard deviation
+    ~ 1 / sqrt(n)); sharper ones get a blurrier G, still a smooth positive function."""
+
+    def __init__(self, env: Environment, exponent: float, rows: int = 64):
+        super().__init__(rows)
+        radiance = env.radiance
+        fy, fx = max(1, radiance.shape[0] // rows), max(1, radiance.shape[1] // (2 * rows))
+        h, w = radiance.shape[0] // fy, radiance.shape[1] // fx  # a smaller map is used as is
+        pooled = radiance[: h * fy, : w * fx].reshape(h, fy, w, fx, 3).mean(axis=(1, 3))
+        v, u = np.meshgrid((np.arange(h) + 0.5) / h, (np.arange(w) + 0.5) / w, indexing="ij")
+        d_env = np.stack(latlong_to_direction(u.ravel(), v.ravel()), -1)
+        d_world = d_env @ np.asarray(env.env_to_world).T
+        solid_angle = (np.sin(np.pi * v) * (np.pi / h) * (2 * np.pi / w)).ravel()
+        weighted = (pooled.reshape(-1, 3) * solid_angle[:, None]).astype(np.float32)
+        d_world = d_world.astype(np.float32)
+        grid = self.directions().astype(np.float32)
+        values = np.concatenate([np.maximum(chunk @ d_world.T, 0.0) ** np.float32(exponent) @ weighted
+                                 for chunk in np.array_split(grid, max(1, grid.shape[0] // 1024))])
+        self.set_values(values * (exponent + 2) / (2 * np.pi))

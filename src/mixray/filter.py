@@ -70,7 +70,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .envmap import IrradianceMap
+from .envmap import GlossyMap, IrradianceMap
 
 # buffer -> (band model, occluder-slope buffer, surface kind)
 BUFFER_BANDS = {
@@ -304,7 +304,7 @@ def lobe_band(exponents: np.ndarray) -> np.ndarray:
 DEMODULATION_FLOOR = 1e-3
 
 # The tracer buffers the band and filter stage reads (besides BUFFER_BANDS' values).
-SURFACE_BUFFERS = ("M", "position", "normal", "position_r", "normal_r", "position_v", "normal_v")
+SURFACE_BUFFERS = ("M", "position", "normal", "position_r", "normal_r", "position_v", "normal_v", "phong_exponent")
 
 
 def filter_inputs(grid: PixelGrid, buffers: dict) -> dict:
@@ -425,11 +425,13 @@ class AxisAlignedFilter:
     buffers in, numpy filtered buffers and AOVs out."""
 
     def __init__(self, intrinsics, camera_pos, direct_band: DirectBand, irradiance: IrradianceMap,
-                 settings: FilterSettings | None = None):
+                 glossy_maps: dict[float, GlossyMap] | None = None, settings: FilterSettings | None = None):
+        """``glossy_maps``: a ``GlossyMap`` per Phong exponent of the scene's glossy materials."""
         self.intr = intrinsics
         self.camera_pos = np.asarray(camera_pos, np.float64)
         self.direct_band = direct_band
         self.irradiance = irradiance
+        self.glossy_maps = glossy_maps or {}
         self.settings = settings or FilterSettings()
 
     def __call__(self, buffers: dict) -> tuple[dict, dict]:
@@ -481,22 +483,47 @@ class AxisAlignedFilter:
             centre = mi.Int32(lanes)
             step_m = dr.gather(mi.Float, metres_per_px, lanes)
             dr.eval(key, nrm, taps, step_m, kernels)
-            # Direct buffers are filtered demodulated, E / D(n): what is left is the occluders'
-            # effect, which a neighbour's turned normal no longer changes.
-            direct = [k for k in names if BUFFER_BANDS[k][0] == "direct"]
-            unoccluded = dr.maximum(self.irradiance(inputs[f"normal_{suffix}"]), DEMODULATION_FLOOR * self.irradiance.max)
-            dr.eval(unoccluded)
-            values.update({k: [values[k][c] / unoccluded[c] for c in range(3)] for k in direct})
+            demodulation = self._demodulation(inputs, names, suffix, cam)
+            dr.eval(demodulation)
+            values.update({k: [values[k][c] / d[c] for c in range(3)] for k, d in demodulation.items()})
             dr.eval(values)
             # One scale for the kind's buffers: fp16's precision is relative, so a buffer
             # smaller than the largest loses nothing above 2^-14 of the largest's values.
             scales = [half_scale([c for k in names for c in values[k]])] * len(names)
             for axis in (0, 1):
                 values = self._pass(values, names, scales, kernels, centre, key, step_m, taps, nrm, axis, grid)
-            values.update({k: [values[k][c] * unoccluded[c] for c in range(3)] for k in direct})
+            values.update({k: [values[k][c] * d[c] for c in range(3)] for k, d in demodulation.items()})
         filtered = {k: mi.Vector3f(*values[k]) for k in BUFFER_BANDS}
         dr.eval(filtered)
         return filtered, sig_px
+
+    def _demodulation(self, inputs: dict, names: list, suffix: str, cam) -> dict:
+        """What each buffer is divided by before filtering (and multiplied by after), the
+        same quantity with nothing in the way, floored at DEMODULATION_FLOOR of its maximum:
+        the direct buffers by D(n) (the occluders' effect is left, which a neighbour's turned
+        normal no longer changes); L_glossy by G(r) of the pixel's Phong exponent (the
+        nearest the scene has), r the view direction mirrored about the normal (the
+        environment's reflection is taken out, what is left is its occlusion and the
+        reflected scene)."""
+        normal = inputs[f"normal_{suffix}"]
+        out = {}
+        for name in names:
+            model = BUFFER_BANDS[name][0]
+            if model == "direct":
+                out[name] = dr.maximum(self.irradiance(normal), DEMODULATION_FLOOR * self.irradiance.max)
+            elif model == "glossy" and self.glossy_maps:
+                to_cam = cam - inputs[f"position_{suffix}"]
+                wo = to_cam / dr.maximum(dr.norm(to_cam), 1e-9)  # 0 where the pixel has no such surface
+                mirror = 2 * dr.dot(normal, wo) * normal - wo
+                exponent = inputs["phong_exponent"]
+                best = dr.full(mi.Float, dr.inf, dr.width(exponent))
+                lobe = dr.zeros(mi.Color3f, dr.width(exponent))
+                for n, glossy in self.glossy_maps.items():
+                    nearer = dr.abs(exponent - n) < best
+                    lobe = dr.select(nearer, dr.maximum(glossy(mirror), DEMODULATION_FLOOR * glossy.max), lobe)
+                    best = dr.select(nearer, dr.abs(exponent - n), best)
+                out[name] = lobe
+        return out
 
     def _pass(self, values, names, scales, kernels, lanes, key, step_m, taps, nrm, axis, grid: PixelGrid):
         """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels

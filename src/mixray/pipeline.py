@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .composite import composite, estimate_exposure
-from .envmap import EnvSampler, IrradianceMap
+from .envmap import EnvSampler, GlossyMap, IrradianceMap
 from .filter import AxisAlignedFilter, DirectBand, FilterSettings, environment_power
 from .realworld import RealWorldMap, Surface
 from .scene import Scene
@@ -63,8 +63,10 @@ class Renderer:
             self.direct_band = DirectBand(environment_power(scene.environment.radiance))
             self.env_band = self.direct_band.be
             self.irradiance = IrradianceMap(self.table)
+            glossy_maps = {m.exponent: GlossyMap(scene.environment, m.exponent)
+                           for m in {o.material.exponent: o.material for o in scene.objects if o.material.glossy}.values()}
         self.filter = AxisAlignedFilter(scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3], self.direct_band,
-                                        self.irradiance, FilterSettings())
+                                        self.irradiance, glossy_maps, FilterSettings())
         with timed(self.setup_timings, "virtual_scene"):
             self.virtual = VirtualScene(scene.objects)
         with timed(self.setup_timings, "exposure"):
