@@ -29,7 +29,10 @@ is left is the occluders' effect, which a neighbour's turned normal (depth-senso
 quantisation steps, a curved virtual surface) no longer changes; without it those steps
 printed as stripes through the filtered shadows. Measured with the rest as before: sun
 0.0100 -> 0.0086, desk 0.0054 -> 0.0054; with the direct normal kernel dropped as well
-(below), sun 0.0080, desk 0.0052.
+(below), sun 0.0080, desk 0.0052. L_glossy likewise, by G(r) (``envmap.GlossyMap``), the
+lobe-filtered environment along the mirror direction: the environment's reflection is
+taken out, its occlusion and the reflected real scene are left; glossy 0.00573 -> 0.00495
+(its normal kernel kept: k = 0.5 / 0.7 / 1.5 measured 0.00506 / 0.00495 / 0.00547).
 
 Filter: per quantity a world-space Gaussian of standard deviation sigma = c / Omega. The
 response exp(-(sigma omega)^2 / 2) is exp(-c^2 / 2) at the estimate Omega; the estimate
