@@ -302,8 +302,8 @@ def lobe_band(exponents: np.ndarray) -> np.ndarray:
     return brho
 
 
-# D(n) is floored at this fraction of its largest value: a map that is black on one side
-# gives ~0 irradiance there, and the demodulated noise would be unbounded.
+# The demodulators D(n) and G(r) are floored at this fraction of their largest value: a map
+# that is black on one side gives ~0 there, and the demodulated noise would be unbounded.
 DEMODULATION_FLOOR = 1e-3
 
 # The tracer buffers the band and filter stage reads (besides BUFFER_BANDS' values).
@@ -319,10 +319,10 @@ def filter_inputs(grid: PixelGrid, buffers: dict) -> dict:
     return out
 
 
-def pixel_bands(grid: PixelGrid, inputs: dict, be: float, camera_pos: np.ndarray, settings: FilterSettings,
+def pixel_bands(grid: PixelGrid, inputs: dict, camera_pos: np.ndarray, settings: FilterSettings,
                 direct_band: DirectBand) -> dict:
     """Omega (rad / m, mi.Float) per pixel for every filtered buffer; ``inputs``:
-    ``filter_inputs``; ``camera_pos``: world metres."""
+    ``filter_inputs``; ``camera_pos``: world metres; Be is ``direct_band.be``."""
     pos, brho = inputs["position"], inputs["brho"]
     kappa = curvature(grid, pos, inputs["normal"], inputs["M"] >= 0.5)
     d_cam = dr.norm(pos - mi.Vector3f(*map(float, camera_pos)))
@@ -337,7 +337,7 @@ def pixel_bands(grid: PixelGrid, inputs: dict, be: float, camera_pos: np.ndarray
         elif model == "indirect":
             omega = (kappa + 2 * lam) * settings.bf
         else:
-            omega = (kappa + lam) * be + (kappa + lam + 1.0 / dr.maximum(d_cam, 1e-3)) * brho + lam * settings.bf
+            omega = (kappa + lam) * direct_band.be + (kappa + lam + 1.0 / dr.maximum(d_cam, 1e-3)) * brho + lam * settings.bf
         by_model[model, dist] = omega
     bands = {name: by_model[model, dist] for name, (model, dist, _) in BUFFER_BANDS.items()}
     # Each pair takes the higher of its two bands (the narrower filter, conservative for
@@ -441,7 +441,7 @@ class AxisAlignedFilter:
         """Filtered copies of the BUFFER_BANDS buffers, and the AOVs (band, sigma_px)."""
         grid = PixelGrid(*buffers["M"].shape)
         inputs = filter_inputs(grid, buffers)
-        bands = pixel_bands(grid, inputs, self.direct_band.be, self.camera_pos, self.settings, self.direct_band)
+        bands = pixel_bands(grid, inputs, self.camera_pos, self.settings, self.direct_band)
         angular = normal_bands(self.settings, inputs["brho"])
         filtered, sig_px = self.filter(grid, inputs, bands, angular)
         aovs = {**_per_array({f"band_{k}": bands[k] for k in BUFFER_BANDS}, grid.to_numpy),
@@ -509,11 +509,12 @@ class AxisAlignedFilter:
         environment's reflection is taken out, what is left is its occlusion and the
         reflected scene)."""
         normal = inputs[f"normal_{suffix}"]
+        unoccluded = dr.maximum(self.irradiance(normal), DEMODULATION_FLOOR * self.irradiance.max)
         out = {}
         for name in names:
             model = BUFFER_BANDS[name][0]
             if model == "direct":
-                out[name] = dr.maximum(self.irradiance(normal), DEMODULATION_FLOOR * self.irradiance.max)
+                out[name] = unoccluded  # one lookup for the kind's direct buffers
             elif model == "glossy" and self.glossy_maps:
                 to_cam = cam - inputs[f"position_{suffix}"]
                 wo = to_cam / dr.maximum(dr.norm(to_cam), 1e-9)  # 0 where the pixel has no such surface

@@ -63,8 +63,8 @@ class Renderer:
             self.direct_band = DirectBand(environment_power(scene.environment.radiance))
             self.env_band = self.direct_band.be
             self.irradiance = IrradianceMap(self.table)
-            glossy_maps = {m.exponent: GlossyMap(scene.environment, m.exponent)
-                           for m in {o.material.exponent: o.material for o in scene.objects if o.material.glossy}.values()}
+            glossy_maps = {n: GlossyMap(scene.environment, n)
+                           for n in {o.material.exponent for o in scene.objects if o.material.glossy}}
         self.filter = AxisAlignedFilter(scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3], self.direct_band,
                                         self.irradiance, glossy_maps, FilterSettings())
         with timed(self.setup_timings, "virtual_scene"):

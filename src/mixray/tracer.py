@@ -16,7 +16,8 @@ Estimators (E = irradiance, env radiance units; a white furnace of radiance L gi
   limits a glossy object after filtering (glossy scene: a converged L_glossy takes the
   filtered composite's RMSE from 0.0059 to 0.0043, converged E_dir_v and E_ind_v only to
   0.0058); lobe shares 0.5 / 0.75 / 0.9 measured 0.00592 / 0.00573 / 0.00581 (0.5 / 0.75
-  with L_glossy filtered demodulated: 0.00519 / 0.00495). Escaped indirect rays add nothing (environment light is counted in direct).
+  with L_glossy filtered demodulated: 0.00519 / 0.00495). Escaped indirect rays add nothing
+  (environment light is counted in direct).
 * a virtual indirect hit is shaded diffusely by one secondary shadow ray towards a table
   sample, tested against virtual and real geometry; a real (screen-space) hit takes its
   radiance from the camera image, L_cam / exposure.
