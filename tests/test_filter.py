@@ -38,8 +38,9 @@ def test_constant_buffer_is_unchanged(plane_frame):
         b[k] = np.full_like(b[k], 0.37)
     out, aovs = run_filter(r, b)
     for k in ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv"):  # the real plane's buffers
-        # Neighbours are read as fp16: within half its ulp (2^-11 relative), plus fp32 sums.
-        assert np.allclose(out[k], 0.37, rtol=2.0**-11 + 1e-6, atol=0), k
+        # Neighbours are read as shared-exponent colours: a grey one within 2^-9 relative
+        # (half a step of its largest channel), plus fp32 sums.
+        assert np.allclose(out[k], 0.37, rtol=2.0**-9 + 1e-6, atol=0), k
     assert set(aovs) == {f"band_{k}" for k in BUFFER_BANDS} | {f"sigma_px_{k}" for k in BUFFER_BANDS}
 
 
@@ -71,8 +72,8 @@ def test_nothing_leaks_across_the_real_virtual_boundary(plane_frame):
     out, _ = run_filter(r, b)
     for k, (_, _, kind) in BUFFER_BANDS.items():
         inside = ~virtual if kind == "real" else virtual
-        # fp16 neighbours (2^-11 relative); one leaking 100 would add far more.
-        assert np.allclose(out[k][inside], 1.0 if kind == "real" else 5.0, rtol=2.0**-11 + 1e-6, atol=0), k
+        # Shared-exponent neighbours (2^-9 relative for grey); one leaking 100 would add far more.
+        assert np.allclose(out[k][inside], 1.0 if kind == "real" else 5.0, rtol=2.0**-9 + 1e-6, atol=0), k
 
 
 def test_curvature_of_a_sphere_is_one_over_radius():

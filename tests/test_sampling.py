@@ -1,5 +1,5 @@
-"""Interleaved stratified secondary samples, packed normals and fp16 values, the per-map
-direct band."""
+"""Interleaved stratified secondary samples, the filter's packed surfaces and colours, the
+per-map direct band."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import pytest
 
 from mixray import flatland as fl
 from mixray.backend import ensure_variant
-from mixray.filter import DirectBand, half_scale, pack_halves, pack_normals, unpack_half
+from mixray.filter import (DirectBand, pack_shared_exponent, pack_surface, unit_scale, unpack_shared_exponent,
+                           unpack_surface)
 
 
 def _strata(n_samples: int, width: int, height: int, seed: int):
@@ -49,37 +50,48 @@ def test_every_sample_is_uniform_over_seeds():
     assert chi2 < 24.3, counts
 
 
-def test_packed_normals_keep_direction_within_a_fifth_of_a_degree():
+def test_packed_surface_keeps_depth_to_fp16_and_normal_within_a_degree():
+    """Depth as fp16 (round to nearest: relative 2^-11); the normal octahedral-mapped with 8
+    bits per coordinate: half a step (1 / 255) in each coordinate turns the direction by
+    less than a degree (the map stretches most near the folds; 0.93 degrees over these
+    20000 directions, median 0.33), far inside the 20-degree tolerance and the glossy
+    normal kernel (~4 degrees for n = 32); decoded unit length."""
     ensure_variant()
     import mitsuba as mi
 
-    from mixray.filter import unpack_normals
-
     rng = np.random.default_rng(0)
-    n = rng.normal(size=(1000, 3)).astype(np.float32)
+    n = rng.normal(size=(20000, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
-    back = unpack_normals(pack_normals(mi.Vector3f(n.T)))
+    depth = rng.uniform(0.1, 20.0, 20000).astype(np.float32)
+    back_depth, back = unpack_surface(pack_surface(mi.Float(depth), mi.Vector3f(n.T.astype(np.float32))))
+    assert np.max(np.abs(np.asarray(back_depth) - depth) / depth) <= 2.0**-11
     back = np.stack([np.asarray(back[i]) for i in range(3)], -1)
-    cos = np.sum(back * n, axis=1) / np.linalg.norm(back, axis=1)
-    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.2
+    assert np.allclose(np.linalg.norm(back, axis=1), 1.0, atol=1e-6)
+    angle = np.degrees(np.arccos(np.clip(np.sum(back * n, axis=1), -1, 1)))
+    assert angle.max() < 1.0
+    zero_depth, _ = unpack_surface(pack_surface(mi.Float([0.0]), mi.Vector3f([0.0], [0.0], [0.0])))
+    assert float(zero_depth[0]) == 0.0  # "no surface of this kind" survives
 
 
-def test_packed_halves_round_to_nearest_fp16():
-    """Two channels per word, each within fp16's rounding (relative 2^-11) of its value,
-    whatever the units: the scale is a power of two, exact to apply and undo."""
+def test_shared_exponent_colour_within_2_to_the_minus_9_of_its_largest_channel():
+    """Three 9-bit mantissas under one exponent: every channel within half a step of its
+    value, i.e. 2^-9 of the pixel's largest channel (as rounding can carry the largest into
+    the next exponent, 2^-9 (1 + 2^-9)), whatever the units: the scale is a power of two."""
     ensure_variant()
     import mitsuba as mi
 
     rng = np.random.default_rng(1)
     for unit in (1e-3, 1.0, 1e6):
-        a, b, c = ((rng.uniform(0.01, 10, 5000) * unit).astype(np.float32) for _ in range(3))
-        scale = half_scale([mi.Float(a), mi.Float(b), mi.Float(c)])
+        rgb = [(rng.uniform(0.0, 10, 5000) * rng.choice([1.0, 1e-3], 5000) * unit).astype(np.float32) for _ in range(3)]
+        rgb[0][:3] = [0.0, 10 * unit, 1023.9 / 1024 * 8 * unit]  # zero; a carry into the next exponent
+        scale = unit_scale([mi.Float(c) for c in rgb])
         assert np.log2(scale) == int(np.log2(scale))
-        words = pack_halves([mi.Float(a), mi.Float(b), mi.Float(c)], [scale] * 3)
-        assert len(words) == 2
-        for x, word, high in ((a, words[0], False), (b, words[0], True), (c, words[1], False)):
-            back = np.asarray(unpack_half(word, high), np.float64) / scale
-            assert np.max(np.abs(back - x) / x) <= 2.0**-11, unit  # half an fp16 ulp
+        back = unpack_shared_exponent(pack_shared_exponent([mi.Float(c) for c in rgb], scale))
+        top = np.max(rgb, axis=0).astype(np.float64)
+        for x, y in zip(rgb, back):
+            err = np.abs(np.asarray(y, np.float64) / scale - x)
+            assert np.all(err <= 2.0**-9 * (1 + 2.0**-9) * top), unit
+        assert float(np.asarray(back[0])[0]) == 0.0
 
 
 def test_direct_band_is_the_flatland_estimate_scaled():

@@ -57,8 +57,14 @@ def to_numpy(x, shape_hw) -> np.ndarray:
     return np.asarray(x, dtype=np.float32).reshape(shape_hw)
 
 
-def accumulate(prim, lanes, aa: int, secondary: int, shape_hw) -> dict[str, np.ndarray]:
-    """Reduce per-lane samples to per-pixel buffers (see module docstring)."""
+def to_numpy_buffers(buffers: dict, shape_hw) -> dict[str, np.ndarray]:
+    """Host copies of ``accumulate``'s buffers: H x W (x 3) float32 each."""
+    return {k: to_numpy(v, shape_hw) for k, v in buffers.items()}
+
+
+def accumulate(prim, lanes, aa: int, secondary: int) -> dict:
+    """Reduce per-lane samples to per-pixel buffers (see module docstring): Dr.Jit arrays,
+    one lane per pixel in row-major order, left on the device for the filter stage."""
     import drjit as dr
     import mitsuba as mi
 
@@ -106,4 +112,4 @@ def accumulate(prim, lanes, aa: int, secondary: int, shape_hw) -> dict[str, np.n
         kind_normal = dr.block_sum(prim["n"] * weight, aa)
         out[f"normal_{suffix}"] = kind_normal / dr.maximum(dr.norm(kind_normal), 1e-12)
     dr.eval(out)
-    return {k: to_numpy(v, shape_hw) for k, v in out.items()}
+    return out

@@ -71,9 +71,13 @@ def evaluate_scene(scene, reference_spp: int = 4096, repeats: int = 5, progress=
     unfiltered = composite(frame.buffers, scene.capture.color, frame.exposure)["composite"]
     oidn = oidn_denoise(unfiltered, frame, scene)
 
-    # Timings, warm, in this run: the filter stage alone and OIDN on the same image.
+    # Timings, warm, in this run: the filter stage alone, on the tracer's buffers as the
+    # pipeline hands them over (Dr.Jit arrays: the same seed traces the same buffers), and
+    # OIDN on the same image.
+    device_buffers = renderer.trace(renderer.trace_settings(seed=0))
+
     def run_filter():
-        renderer.filter_buffers(frame.buffers)
+        renderer.filter_buffers(device_buffers)
 
     filter_times, oidn_times = [], []
     run_filter()

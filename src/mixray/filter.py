@@ -56,7 +56,9 @@ silhouette pixels' share of the squared error 16 % -> 7 %; sun 0.0102 -> 0.0100;
 to ``max_radius_px`` = 10 pixels (14 pixels, at c = 3: desk 0.0052 -> 0.0051, sun 0.0080 ->
 0.0079, with 40 % more taps; a
 2 x 2 coarse level for the wide kernels measured 10 % worse RMSE: cells average across the
-normal kernel). Neighbours are read as fp16 pairs (``pack_halves``). Textures multiply after
+normal kernel). Neighbours are read packed: a surface word (fp16 depth, octahedral normal,
+``pack_surface``) and a shared-exponent word per colour (``pack_shared_exponent``): 5 gathers
+per tap for the real kind instead of the 8 of fp16 pairs. Textures multiply after
 filtering (composite stage).
 
 Everything from the tracer's buffers on runs as Dr.Jit kernels over one lane per pixel
@@ -74,6 +76,7 @@ import mitsuba as mi
 import numpy as np
 
 from .envmap import GlossyMap, IrradianceMap
+from .flatland import brho_phong
 
 # buffer -> (band model, occluder-slope buffer, surface kind)
 BUFFER_BANDS = {
@@ -292,14 +295,18 @@ def slope_buffer(name: str, b):
     return b
 
 
-def lobe_band(exponents: np.ndarray) -> np.ndarray:
-    """Brho (rad^-1) per pixel from the Phong exponent (0 where not glossy)."""
-    from .flatland import brho_phong
-
-    brho = np.zeros_like(exponents)
-    for n in np.unique(exponents[exponents > 0]):
-        brho[exponents == n] = brho_phong(float(n))
-    return brho
+def by_nearest_exponent(exponent, per_exponent: dict, default):
+    """Per pixel, the value of ``per_exponent`` (Phong exponent -> value, one per glossy
+    material of the scene) for the exponent nearest the pixel's (``phong_exponent``, mean
+    over its virtual samples, so a mix of materials lies between them); ``default`` where
+    the pixel has none (exponent 0)."""
+    best = dr.full(mi.Float, dr.inf, dr.width(exponent))
+    out = default
+    for n, value in per_exponent.items():
+        nearer = (exponent > 0) & (dr.abs(exponent - n) < best)
+        out = dr.select(nearer, value, out)
+        best = dr.select(nearer, dr.abs(exponent - n), best)
+    return out
 
 
 # The demodulators D(n) and G(r) are floored at this fraction of their largest value: a map
@@ -310,11 +317,16 @@ DEMODULATION_FLOOR = 1e-3
 SURFACE_BUFFERS = ("M", "position", "normal", "position_r", "normal_r", "position_v", "normal_v", "phong_exponent")
 
 
-def filter_inputs(grid: PixelGrid, buffers: dict) -> dict:
-    """The tracer's numpy buffers the stage reads, as Dr.Jit arrays (one kernel)."""
+def filter_inputs(grid: PixelGrid, buffers: dict, lobe_bands: dict[float, float]) -> dict:
+    """The tracer's buffers the stage reads, as Dr.Jit arrays (numpy copies are converted,
+    in one kernel), and ``brho``, Brho (rad^-1) per pixel from its Phong exponent
+    (``lobe_bands``: the scene's exponents -> flatland.brho_phong; 0 where not glossy)."""
     names = {*SURFACE_BUFFERS, *BUFFER_BANDS, *(v[1] for v in BUFFER_BANDS.values())}
-    out = {k: grid.to_drjit(buffers[k]) for k in names}
-    out["brho"] = grid.to_drjit(lobe_band(buffers["phong_exponent"]))
+    # The tracer's 3-vectors are Point3f / Normal3f / Color3f: one type (Vector3f) for gathers.
+    out = {k: grid.to_drjit(buffers[k]) if isinstance(buffers[k], np.ndarray)
+           else mi.Vector3f(buffers[k]) if dr.depth_v(buffers[k]) > 1 else buffers[k] for k in names}
+    exponent = out["phong_exponent"]
+    out["brho"] = by_nearest_exponent(exponent, lobe_bands, dr.zeros(mi.Float, dr.width(exponent)))
     dr.eval(out)
     return out
 
@@ -361,56 +373,81 @@ def normal_bands(settings: FilterSettings, brho) -> dict:
     return {name: per_model[model] for name, (model, _, _) in BUFFER_BANDS.items()}
 
 
-NORMAL_BITS = 10
+OCTAHEDRAL_BITS = 8
 
 
-def pack_normals(normal):
-    """Unit normals (mi.Vector3f) as one mi.UInt32 each, 10 bits per component (steps of
-    0.002, far below the normal tolerance): one gather per neighbour instead of three."""
-    top = 2**NORMAL_BITS - 1
-    q = [mi.UInt32(dr.clip(dr.round((normal[i] + 1.0) * (0.5 * top)), 0, top)) for i in range(3)]
-    return q[0] | (q[1] << NORMAL_BITS) | (q[2] << (2 * NORMAL_BITS))
+def pack_surface(depth, normal):
+    """A neighbour's surface as one mi.UInt32: its depth along the ray (m, mi.Float >= 0; 0
+    marks a pixel without a surface of this kind) as fp16 in the low half (relative error
+    <= 2^-11: a millimetre at 2 m), its unit normal (mi.Vector3f) in the high half,
+    octahedral-mapped (Cigolle et al. 2014) with 8 bits per coordinate (< 1 degree, far
+    inside the normal tolerance and kernels). One gather per neighbour for both."""
+    rebiased = dr.minimum(depth, 65504.0) * 2.0**-112  # fp16's bits: fp32's rebiased, shifted by 13
+    half = (dr.reinterpret_array(mi.UInt32, rebiased) + 0x1000) >> 13
+    p = normal / dr.maximum(dr.abs(normal.x) + dr.abs(normal.y) + dr.abs(normal.z), 1e-12)
+    fold = p.z < 0  # the lower hemisphere folds over the diagonals
+    u = dr.select(fold, (1.0 - dr.abs(p.y)) * dr.sign(p.x), p.x)
+    v = dr.select(fold, (1.0 - dr.abs(p.x)) * dr.sign(p.y), p.y)
+    top = 2**OCTAHEDRAL_BITS - 1
+    qu, qv = (mi.UInt32(dr.clip(dr.round((c + 1.0) * (0.5 * top)), 0, top)) for c in (u, v))
+    return half | (qu << 16) | (qv << (16 + OCTAHEDRAL_BITS))
 
 
-def unpack_normals(packed):
-    """Inverse of ``pack_normals`` (not renormalised: |n| is within 0.3 % of 1)."""
-    mask = 2**NORMAL_BITS - 1
-    scale = 2.0 / mask
-    return mi.Vector3f(mi.Float(packed & mask) * scale - 1.0, mi.Float((packed >> NORMAL_BITS) & mask) * scale - 1.0,
-                       mi.Float((packed >> (2 * NORMAL_BITS)) & mask) * scale - 1.0)
+def unpack_surface(word):
+    """Inverse of ``pack_surface``: (depth in m, unit normal)."""
+    depth = dr.reinterpret_array(mi.Float, (word & 0xFFFF) << 13) * 2.0**112
+    top = 2**OCTAHEDRAL_BITS - 1
+    u = mi.Float((word >> 16) & top) * (2.0 / top) - 1.0
+    v = mi.Float(word >> (16 + OCTAHEDRAL_BITS)) * (2.0 / top) - 1.0
+    z = 1.0 - dr.abs(u) - dr.abs(v)
+    fold = z < 0
+    x = dr.select(fold, (1.0 - dr.abs(v)) * dr.sign(u), u)
+    y = dr.select(fold, (1.0 - dr.abs(u)) * dr.sign(v), v)
+    return depth, dr.normalize(mi.Vector3f(x, y, z))
 
 
-# Filter inputs are gathered as half floats, two per 32-bit word: the passes are bound by
-# their gathers (12 per tap for the real pairs), and 11 bits of mantissa (relative error
-# <= 2^-11, far below the Monte Carlo noise) are enough for a sum over tens of neighbours.
-HALF_MAX = 2.0**15  # values are scaled by a power of two to below this (fp16's max: 65504)
+# Filter inputs are gathered as shared-exponent colours, one 32-bit word per RGB triple (fp16
+# pairs took 1.5): 9 bits of mantissa per channel (error <= 2^-9 of the pixel's largest
+# channel, far below the Monte Carlo noise, rounded to nearest) are enough for a sum over
+# tens of neighbours; the eval scenes' composite RMSE is unchanged in its 5th digit.
+MANTISSA_BITS = 9
+EXPONENT_MIN = -31  # 5 exponent bits: e in [-31, 0]
 
 
-def half_scale(channels) -> float:
-    """A power of two that maps the channels' largest value into [2^14, 2^15): exact to
-    apply and undo, and it keeps fp16's range whatever the environment's units."""
+def unit_scale(channels) -> float:
+    """A power of two that maps the channels' largest value into [1/4, 1/2): exact to apply
+    and undo, leaving one exponent of headroom for rounding up."""
     top = float(dr.max(functools.reduce(dr.maximum, channels))[0])  # one reduction, one sync
-    return 1.0 if not top > 0 else 2.0 ** math.floor(math.log2(HALF_MAX / top) - 1e-9)
+    return 1.0 if not top > 0 else 2.0 ** -(math.floor(math.log2(top)) + 2)
 
 
-def pack_halves(channels: list, scales: list) -> list:
-    """Non-negative mi.Float channels, each times its scale, as fp16 pairs in mi.UInt32
-    words (channel 2i in the low half of word i, 2i + 1 in the high half), rounded to
-    nearest. The fp16 bits are those of the fp32 value rebiased by 2^-112, shifted by 13."""
-    def bits(x, scale):
-        rebiased = dr.minimum(dr.maximum(x, 0.0) * (scale * 2.0**-112), 65504.0 * 2.0**-112)
-        return (dr.reinterpret_array(mi.UInt32, rebiased) + 0x1000) >> 13
-
-    halves = [bits(c, a) for c, a in zip(channels, scales)]
-    if len(halves) % 2:
-        halves.append(mi.UInt32(0))
-    return [lo | (hi << 16) for lo, hi in zip(halves[0::2], halves[1::2])]
+def _power_of_two(exponent):
+    """2^exponent (mi.Int32, within fp32's normal range) as mi.Float, from its bits."""
+    return dr.reinterpret_array(mi.Float, mi.UInt32(exponent + 127) << 23)
 
 
-def unpack_half(word, high: bool):
-    """The fp16 value (still scaled) in the low or high half of packed mi.UInt32 words."""
-    half = (word >> 16) if high else (word & 0xFFFF)
-    return dr.reinterpret_array(mi.Float, half << 13) * 2.0**112
+def pack_shared_exponent(rgb, scale: float):
+    """A non-negative colour (three mi.Float), times ``scale`` (a power of two that keeps it
+    below 1/2), as one mi.UInt32 per pixel: three 9-bit mantissas and a 5-bit exponent e
+    shared by the channels (as OpenGL's RGB9_E5), each channel round(x 2^(9 - e)), e the
+    smallest with the largest channel below 2^e. Per channel, the error is at most 2^-9 of
+    the largest channel (half a step 2^(e - 9), and the largest is >= 2^(e - 1))."""
+    v = [dr.maximum(c, 0.0) * scale for c in rgb]
+    top = dr.maximum(dr.maximum(v[0], v[1]), v[2])
+    # floor(log2 top) + 1 from the fp32 exponent bits (top = 0 or denormal: the clamp).
+    e = dr.clip(mi.Int32(dr.reinterpret_array(mi.UInt32, top) >> 23) - 126, EXPONENT_MIN, 0)
+    q_top = dr.round(top * _power_of_two(MANTISSA_BITS - e))
+    e = dr.select(q_top >= 2**MANTISSA_BITS, e + 1, e)  # rounding carried into the next exponent
+    inv_step = _power_of_two(MANTISSA_BITS - e)
+    q = [mi.UInt32(dr.round(x * inv_step)) for x in v]
+    return q[0] | (q[1] << MANTISSA_BITS) | (q[2] << 2 * MANTISSA_BITS) | (mi.UInt32(e - EXPONENT_MIN) << 3 * MANTISSA_BITS)
+
+
+def unpack_shared_exponent(word) -> list:
+    """Inverse of ``pack_shared_exponent``: the three channels (mi.Float, still scaled)."""
+    step = _power_of_two(mi.Int32(word >> 3 * MANTISSA_BITS) + (EXPONENT_MIN - MANTISSA_BITS))
+    mask = 2**MANTISSA_BITS - 1
+    return [mi.Float((word >> (MANTISSA_BITS * i)) & mask) * step for i in range(3)]
 
 
 def _per_array(arrays: dict, fn) -> dict:
@@ -427,20 +464,24 @@ class AxisAlignedFilter:
     """The bandwidth + filter stage as Dr.Jit kernels (same code on CPU and GPU): numpy
     buffers in, numpy filtered buffers and AOVs out."""
 
-    def __init__(self, intrinsics, camera_pos, direct_band: DirectBand, irradiance: IrradianceMap,
+    def __init__(self, shape_hw, intrinsics, camera_pos, direct_band: DirectBand, irradiance: IrradianceMap,
                  glossy_maps: dict[float, GlossyMap] | None = None, settings: FilterSettings | None = None):
-        """``glossy_maps``: a ``GlossyMap`` per Phong exponent of the scene's glossy materials."""
+        """``shape_hw``: the image's (height, width); ``glossy_maps``: a ``GlossyMap`` per
+        Phong exponent of the scene's glossy materials."""
+        self.shape_hw = tuple(shape_hw)
         self.intr = intrinsics
         self.camera_pos = np.asarray(camera_pos, np.float64)
         self.direct_band = direct_band
         self.irradiance = irradiance
         self.glossy_maps = glossy_maps or {}
+        self.lobe_bands = {n: brho_phong(n) for n in self.glossy_maps}
         self.settings = settings or FilterSettings()
 
     def __call__(self, buffers: dict) -> tuple[dict, dict]:
-        """Filtered copies of the BUFFER_BANDS buffers, and the AOVs (band, sigma_px)."""
-        grid = PixelGrid(*buffers["M"].shape)
-        inputs = filter_inputs(grid, buffers)
+        """Filtered copies of the BUFFER_BANDS buffers, and the AOVs (band, sigma_px), numpy;
+        ``buffers``: the tracer's, Dr.Jit arrays or numpy copies."""
+        grid = PixelGrid(*self.shape_hw)
+        inputs = filter_inputs(grid, buffers, self.lobe_bands)
         bands = pixel_bands(grid, inputs, self.camera_pos, self.settings, self.direct_band)
         angular = normal_bands(self.settings, inputs["brho"])
         filtered, sig_px = self.filter(grid, inputs, bands, angular)
@@ -476,25 +517,25 @@ class AxisAlignedFilter:
             lanes = dr.compress(holds)
             if dr.width(lanes) == 0:
                 continue
-            # The neighbour's depth along its ray (m), NaN where it holds no sample of this
-            # kind (NaN fails every comparison); its normal, packed.
-            key = dr.select(holds, dr.norm(inputs[f"position_{suffix}"] - cam), dr.nan)
-            nrm = pack_normals(inputs[f"normal_{suffix}"])
+            # The neighbour's depth along its ray (m), 0 where it holds no sample of this kind
+            # (it then fails the depth test), and its normal, packed in one word.
+            surface = pack_surface(dr.select(holds, dr.norm(inputs[f"position_{suffix}"] - cam), 0.0),
+                                   inputs[f"normal_{suffix}"])
             sigma = dr.gather(mi.Float, functools.reduce(dr.maximum, [sig_px[k] for k in names]), lanes)
             taps = mi.Int32(dr.minimum(dr.ceil(s.radius_in_sigmas * sigma), s.max_radius_px))
             kernels = [(inv2var[k], falloff[k]) for k in names]
             centre = mi.Int32(lanes)
             step_m = dr.gather(mi.Float, metres_per_px, lanes)
-            dr.eval(key, nrm, taps, step_m, kernels)
+            dr.eval(surface, taps, step_m, kernels)
             demodulation = self._demodulation(inputs, names, suffix, cam)
             dr.eval(demodulation)
             values.update({k: [values[k][c] / d[c] for c in range(3)] for k, d in demodulation.items()})
             dr.eval(values)
-            # One scale for the kind's buffers: fp16's precision is relative, so a buffer
-            # smaller than the largest loses nothing above 2^-14 of the largest's values.
-            scales = [half_scale([c for k in names for c in values[k]])] * len(names)
+            # One scale for the kind's buffers: 5 exponent bits span 2^31, so a buffer smaller
+            # than the largest loses nothing above 2^-31 of the largest's values.
+            scale = unit_scale([c for k in names for c in values[k]])
             for axis in (0, 1):
-                values = self._pass(values, names, scales, kernels, centre, key, step_m, taps, nrm, axis, grid)
+                values = self._pass(values, names, scale, kernels, centre, surface, step_m, taps, axis, grid)
             values.update({k: [values[k][c] * d[c] for c in range(3)] for k, d in demodulation.items()})
         filtered = {k: mi.Vector3f(*values[k]) for k in BUFFER_BANDS}
         dr.eval(filtered)
@@ -519,33 +560,29 @@ class AxisAlignedFilter:
                 to_cam = cam - inputs[f"position_{suffix}"]
                 wo = to_cam / dr.maximum(dr.norm(to_cam), 1e-9)  # 0 where the pixel has no such surface
                 mirror = 2 * dr.dot(normal, wo) * normal - wo
-                exponent = inputs["phong_exponent"]
-                best = dr.full(mi.Float, dr.inf, dr.width(exponent))
-                lobe = dr.zeros(mi.Color3f, dr.width(exponent))
-                for n, glossy in self.glossy_maps.items():
-                    nearer = dr.abs(exponent - n) < best
-                    lobe = dr.select(nearer, dr.maximum(glossy(mirror), DEMODULATION_FLOOR * glossy.max), lobe)
-                    best = dr.select(nearer, dr.abs(exponent - n), best)
-                out[name] = lobe
+                lobes = {n: dr.maximum(glossy(mirror), DEMODULATION_FLOOR * glossy.max)
+                         for n, glossy in self.glossy_maps.items()}
+                out[name] = by_nearest_exponent(inputs["phong_exponent"], lobes, mi.Color3f(1.0))
         return out
 
-    def _pass(self, values, names, scales, kernels, lanes, key, step_m, taps, nrm, axis, grid: PixelGrid):
+    def _pass(self, values, names, scale, kernels, lanes, surface, step_m, taps, axis, grid: PixelGrid):
         """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels
         ``lanes``; ``names[i]`` uses the kernel ``kernels[i]`` = (1 / (2 sigma^2) in m^-2, normal
-        falloff f), per pixel or constant, its neighbours read as fp16 scaled by ``scales[i]``. ``key``: depth along the ray (m) on this kind's
-        surface, NaN where the pixel holds no sample of it; ``step_m``: the centre's pixel footprint (m); ``nrm``: packed normals.
+        falloff f), per pixel or constant, its neighbours read as shared-exponent colours scaled
+        by ``scale``. ``surface``: the depth along the ray (m) on this kind's surface, 0 where
+        the pixel holds no sample of it, and the normal (``pack_surface``); ``step_m``: the
+        centre's pixel footprint (m).
         The world distance to a neighbour k pixels away is taken as sqrt((k step)^2 + dz^2),
         dz the depth difference: exact for a plane seen at any slant to first order, and it
         spares gathering positions. Returns full-size arrays with the centres replaced."""
         s = self.settings
         coord = lanes % grid.width if axis == 0 else lanes // grid.width
         extent, step = (grid.width, 1) if axis == 0 else (grid.height, grid.width)
-        key_i = dr.gather(mi.Float, key, lanes)
-        nrm_i = unpack_normals(dr.gather(mi.UInt32, nrm, lanes))
+        key_i, nrm_i = unpack_surface(dr.gather(mi.UInt32, surface, lanes))
         tolerance = s.depth_tolerance * dr.abs(key_i)
         kernels_i = [(dr.gather(mi.Float, a, lanes), f if isinstance(f, float) else dr.gather(mi.Float, f, lanes))
                      for a, f in kernels]
-        words = pack_halves([values[name][ch] for name in names for ch in range(3)], [a for a in scales for _ in range(3)])
+        words = [pack_shared_exponent(values[name], scale) for name in names]
         dr.eval(words)
 
         def cond(k, *acc):
@@ -556,22 +593,21 @@ class AxisAlignedFilter:
             inside = (c >= 0) & (c < extent)
             j = mi.UInt32(dr.select(inside, lanes + k * step, lanes))
             # Unmasked gathers (7 % faster than masked): j is always in range, and a weight of
-            # 0 cancels whatever a rejected neighbour holds (finite values; NaN keys fail ok).
-            dz = dr.abs(dr.gather(mi.Float, key, j) - key_i)
-            ok = inside & (dz <= tolerance)  # holds this kind, depth within tolerance
-            cos_ij = dr.dot(unpack_normals(dr.gather(mi.UInt32, nrm, j)), nrm_i)
+            # 0 cancels whatever a rejected neighbour holds (finite values).
+            key_j, nrm_j = unpack_surface(dr.gather(mi.UInt32, surface, j))
+            dz = dr.abs(key_j - key_i)
+            ok = inside & (dz <= tolerance)  # holds this kind (key 0 fails), depth within tolerance
+            cos_ij = dr.dot(nrm_j, nrm_i)
             ok &= cos_ij >= s.normal_cos
             lateral = mi.Float(k) * step_m
             d2 = lateral * lateral + dz * dz
             turn = 1.0 - cos_ij
             acc = list(acc)
-            neighbour = [dr.gather(mi.UInt32, word, j) for word in words]
-            for g in range(len(names)):
+            for g, word in enumerate(words):
                 a, f = kernels_i[g]
                 wgt = dr.select(ok, dr.exp(-d2 * a - f * turn), 0.0)
-                for ch in range(3):
-                    i = 3 * g + ch
-                    acc[4 * g + ch] = dr.fma(wgt, unpack_half(neighbour[i // 2], i % 2 == 1), acc[4 * g + ch])
+                for ch, x in enumerate(unpack_shared_exponent(dr.gather(mi.UInt32, word, j))):
+                    acc[4 * g + ch] = dr.fma(wgt, x, acc[4 * g + ch])
                 acc[4 * g + 3] = acc[4 * g + 3] + wgt
             return (k + 1, *acc)
 
@@ -584,7 +620,7 @@ class AxisAlignedFilter:
             for ch in range(3):
                 full = mi.Float(values[name][ch])  # scatter copies on write: the input stays intact
                 centre = dr.gather(mi.Float, values[name][ch], lanes)
-                mean = out[1 + 4 * g + ch] / dr.maximum(wsum * scales[g], 1e-30)
+                mean = out[1 + 4 * g + ch] / dr.maximum(wsum * scale, 1e-30)
                 dr.scatter(full, dr.select(wsum > 0, mean, centre), lanes)
                 new.append(full)
             result[name] = new

@@ -10,12 +10,14 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .buffers import to_numpy_buffers
 from .composite import composite, estimate_exposure
 from .envmap import EnvSampler, GlossyMap, IrradianceMap
 from .filter import AxisAlignedFilter, DirectBand, FilterSettings, environment_power
 from .realworld import RealWorldMap, Surface
 from .scene import Scene
-from .tracer import TraceSettings, trace
+from . import tracer
+from .tracer import TraceSettings
 from .virtual import VirtualScene
 
 
@@ -65,8 +67,8 @@ class Renderer:
             self.irradiance = IrradianceMap(self.table)
             glossy_maps = {n: GlossyMap(scene.environment, n)
                            for n in {o.material.exponent for o in scene.objects if o.material.glossy}}
-        self.filter = AxisAlignedFilter(scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3], self.direct_band,
-                                        self.irradiance, glossy_maps, FilterSettings())
+        self.filter = AxisAlignedFilter(self.realmap.shape_hw, scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3],
+                                        self.direct_band, self.irradiance, glossy_maps, FilterSettings())
         with timed(self.setup_timings, "virtual_scene"):
             self.virtual = VirtualScene(scene.objects)
         with timed(self.setup_timings, "exposure"):
@@ -80,21 +82,32 @@ class Renderer:
         return n.astype(np.float32)
 
     def filter_buffers(self, buffers: dict) -> tuple[dict, dict]:
-        """Bandwidth + filter stage: (filtered irradiance buffers, band / sigma AOVs)."""
+        """Bandwidth + filter stage on the tracer's buffers (Dr.Jit arrays, as ``render``
+        passes them, or numpy copies): (filtered irradiance buffers, band / sigma AOVs), numpy."""
         return self.filter(buffers)
+
+    def trace_settings(self, seed: int | None = None, aa: int | None = None, secondary: int | None = None) -> TraceSettings:
+        """The scene's tracer settings with any of seed / aa / secondary overridden."""
+        return replace(self.scene.trace, **{k: v for k, v in dict(seed=seed, aa=aa, secondary=secondary).items()
+                                            if v is not None})
+
+    def trace(self, settings: TraceSettings) -> dict:
+        """The two-mode tracer's per-pixel buffers, as Dr.Jit arrays (what ``render`` hands
+        the filter stage)."""
+        return tracer.trace(self.realmap, self.virtual, self.env, self.cam_radiance, settings)
 
     def render(self, seed: int | None = None, filtered: bool = True, aa: int | None = None,
                secondary: int | None = None) -> Frame:
-        settings: TraceSettings = replace(self.scene.trace, **{k: v for k, v in
-                                          dict(seed=seed, aa=aa, secondary=secondary).items() if v is not None})
+        settings = self.trace_settings(seed, aa, secondary)
         timings: dict[str, float] = {}
         with timed(timings, "trace"):
-            buffers = trace(self.realmap, self.virtual, self.env, self.cam_radiance, settings)
+            device_buffers = self.trace(settings)
+            buffers = to_numpy_buffers(device_buffers, self.realmap.shape_hw)
         aovs: dict[str, np.ndarray] = {}
         with timed(timings, "filter"):
             fbuf = dict(buffers)
-            if filtered:
-                smoothed, aovs = self.filter_buffers(buffers)
+            if filtered:  # the filter reads the tracer's buffers where they are
+                smoothed, aovs = self.filter_buffers(device_buffers)
                 fbuf.update(smoothed)
         with timed(timings, "composite"):
             out = composite(fbuf, self.scene.capture.color, self.exposure)

@@ -346,7 +346,8 @@ def shade_virtual_hit(ray, realmap, virtual, env_sample):
 
 
 def trace(realmap, virtual, env, cam_radiance, settings: TraceSettings):
-    """Run Algorithm 1 over the whole frame and return the per-pixel buffers (numpy)."""
+    """Run Algorithm 1 over the whole frame and return the per-pixel buffers, as Dr.Jit
+    arrays (``buffers.to_numpy_buffers`` makes host copies)."""
     prim = trace_primary(realmap, virtual, settings)
     lanes = trace_secondary(prim, realmap, virtual, env, cam_radiance, settings)
-    return accumulate(prim, lanes, settings.aa, settings.secondary, realmap.shape_hw)
+    return accumulate(prim, lanes, settings.aa, settings.secondary)
