@@ -95,8 +95,8 @@ def test_shared_exponent_colour_within_2_to_the_minus_9_of_its_largest_channel()
 
 
 def test_direct_band_is_the_flatland_estimate_scaled():
-    """DirectBand tabulates flatland.spectral_band over the angle of (|kappa|, lambda); the
-    estimate is homogeneous of degree 1, and the sign of kappa is the worse of the two."""
+    """DirectBand tabulates flatland.spectral_band over lambda's share of |kappa| + lambda;
+    the estimate is homogeneous of degree 1, and the sign of kappa is the worse of the two."""
     power = np.array([1.0, 0.3, 0.2, 0.05, 0.02])  # SH power per degree, C_0 = 1
     band = DirectBand(power)
     env = np.concatenate([[1.0], power[1:] / 2])

@@ -165,13 +165,14 @@ class DirectBand:
     The map's harmonic power along a great circle is taken as its SH power per degree,
     |c_l|^2 = C_l / (2 C_0) relative to a unit DC (flatland's normalisation). The estimate
     is homogeneous of degree 1 in (kappa, lambda), so it is tabulated once per map over the
-    angle phi = atan2(lambda, |kappa|) and scaled by sqrt(kappa^2 + lambda^2). The sign of
-    kappa relative to the occluder is unknown per pixel: the larger of the two is kept.
+    share t = lambda / (|kappa| + lambda) in [0, 1], as Omega / (|kappa| + lambda), and scaled
+    by |kappa| + lambda (a division per pixel instead of an angle and a square root). The sign
+    of kappa relative to the occluder is unknown per pixel: the larger of the two is kept.
     Unoccluded pixels (lambda = 0: no ray hit) have no edge, only the cosine-filtered
     environment: |kappa| times the 99 % band of |c_l|^2 |cos_l|^2.
     """
 
-    ANGLES = 33
+    SHARES = 33
 
     def __init__(self, power_per_degree: np.ndarray):
         from .flatland import band_limit, cosine_power, spectral_band
@@ -179,21 +180,22 @@ class DirectBand:
         p = np.asarray(power_per_degree, float)
         self.be = power_band(p)
         env = np.concatenate([[1.0], p[1:] / (2 * max(p[0], 1e-30))])
-        self.phi = np.linspace(0.0, np.pi / 2, self.ANGLES)
-        self.table = np.array([max(spectral_band(s * np.cos(f), s * np.cos(f), np.sin(f), env) for s in (1.0, -1.0))
-                               for f in self.phi], np.float32)
+        self.share = np.linspace(0.0, 1.0, self.SHARES)
+        self.table = np.array([max(spectral_band(s * (1 - t), s * (1 - t), t, env) for s in (1.0, -1.0))
+                               for t in self.share], np.float32)
         cos_p = cosine_power()
         n = min(env.size, cos_p.size)
         self.unoccluded = band_limit(np.arange(n), env[:n] * cos_p[:n])
 
     def __call__(self, kappa, lam):
         """Omega per pixel (mi.Float) from |kappa| and lambda (mi.Float)."""
-        # Linear interpolation on the uniform angle grid by index.
-        x = dr.atan2(lam, kappa) * ((self.ANGLES - 1) / (np.pi / 2))
-        i = dr.minimum(mi.UInt32(x), self.ANGLES - 2)
+        total = kappa + lam
+        # Linear interpolation on the uniform grid of shares, by index.
+        x = lam / dr.maximum(total, 1e-30) * (self.SHARES - 1)
+        i = dr.minimum(mi.UInt32(x), self.SHARES - 2)
         table = mi.Float(self.table)
         g = dr.lerp(dr.gather(mi.Float, table, i), dr.gather(mi.Float, table, i + 1), x - mi.Float(i))
-        return dr.select(lam > 0, dr.sqrt(dr.fma(kappa, kappa, lam * lam)) * g, kappa * float(self.unoccluded))
+        return dr.select(lam > 0, total * g, kappa * float(self.unoccluded))
 
 
 class PixelGrid:
@@ -218,11 +220,17 @@ class PixelGrid:
 
     def box(self, arrays: list, size: int) -> list:
         """Means over size x size pixels of each array (odd size; edges repeat the border, as
-        scipy.ndimage.uniform_filter's mode "nearest"); one kernel per axis for all."""
-        for axis in (0, 1):
-            dr.eval(arrays)
-            offsets = [self.neighbour(k, axis, clamp=True)[0] for k in range(-(size // 2), size // 2 + 1)]
-            arrays = [sum(dr.gather(type(x), x, j) for j in offsets) / size for x in arrays]
+        scipy.ndimage.uniform_filter's mode "nearest", exactly so for a prime size); one kernel
+        per axis and factor for all. A size that factors, a b, is a box of a then one of b at
+        stride a (9 = 3 x 3: 6 reads per pixel and axis instead of 9)."""
+        factor = next((f for f in range(3, int(math.isqrt(size)) + 1, 2) if size % f == 0), size)
+        stride = 1
+        for part in (factor, size // factor) if factor < size else (size,):
+            for axis in (0, 1):
+                dr.eval(arrays)
+                offsets = [self.neighbour(k * stride, axis, clamp=True)[0] for k in range(-(part // 2), part // 2 + 1)]
+                arrays = [sum(dr.gather(type(x), x, j) for j in offsets) / part for x in arrays]
+            stride *= part
         return arrays
 
     def to_drjit(self, a: np.ndarray):
@@ -256,17 +264,17 @@ def curvature(grid: PixelGrid, position, normal, kind_real):
     smooth, = grid.box([normal], NORMAL_SMOOTHING_PX)
     smooth = smooth / dr.maximum(dr.norm(smooth), 1e-12)
     dr.eval(smooth)
-    kappa = dr.zeros(mi.Float, dr.width(kind_real))
+    kappa2 = dr.zeros(mi.Float, dr.width(kind_real))  # squared rates: one square root at the end
     for axis in (0, 1):
-        rate = dr.full(mi.Float, dr.inf, dr.width(kind_real))
+        rate2 = dr.full(mi.Float, dr.inf, dr.width(kind_real))
         for k in (CURVATURE_BASELINE_PX, -CURVATURE_BASELINE_PX):
             j, inside = grid.neighbour(k, axis)
-            d_normal = dr.norm(dr.gather(mi.Vector3f, smooth, j, inside) - smooth)
-            d_position = dr.norm(dr.gather(mi.Vector3f, position, j, inside) - position)
-            good = inside & (dr.gather(mi.Bool, kind_real, j, inside) == kind_real) & (d_position > 1e-6)
-            rate = dr.select(good, dr.minimum(rate, d_normal / d_position), rate)
-        kappa = dr.maximum(kappa, dr.select(dr.isfinite(rate), rate, 0.0))
-    return kappa
+            d_normal2 = dr.squared_norm(dr.gather(mi.Vector3f, smooth, j, inside) - smooth)
+            d_position2 = dr.squared_norm(dr.gather(mi.Vector3f, position, j, inside) - position)
+            good = inside & (dr.gather(mi.Bool, kind_real, j, inside) == kind_real) & (d_position2 > 1e-12)
+            rate2 = dr.select(good, dr.minimum(rate2, d_normal2 / d_position2), rate2)
+        kappa2 = dr.maximum(kappa2, dr.select(dr.isfinite(rate2), rate2, 0.0))
+    return dr.sqrt(kappa2)
 
 
 LAMBDA_SMOOTHING_PX = 5
@@ -525,8 +533,10 @@ class AxisAlignedFilter:
             taps = mi.Int32(dr.minimum(dr.ceil(s.radius_in_sigmas * sigma), s.max_radius_px))
             kernels = [(inv2var[k], falloff[k]) for k in names]
             centre = mi.Int32(lanes)
+            slot = dr.zeros(mi.UInt32, dr.width(holds))  # each holding pixel's lane in ``lanes``
+            dr.scatter(slot, dr.arange(mi.UInt32, dr.width(lanes)), lanes)
             step_m = dr.gather(mi.Float, metres_per_px, lanes)
-            dr.eval(surface, taps, step_m, kernels)
+            dr.eval(surface, taps, step_m, kernels, slot)
             demodulation = self._demodulation(inputs, names, suffix, cam)
             dr.eval(demodulation)
             values.update({k: [values[k][c] / d[c] for c in range(3)] for k, d in demodulation.items()})
@@ -535,7 +545,8 @@ class AxisAlignedFilter:
             # than the largest loses nothing above 2^-31 of the largest's values.
             scale = unit_scale([c for k in names for c in values[k]])
             for axis in (0, 1):
-                values = self._pass(values, names, scale, kernels, centre, surface, step_m, taps, axis, grid)
+                values = self._pass(values, names, scale, kernels, centre, (holds, slot), surface, step_m, taps, axis,
+                                    grid)
             values.update({k: [values[k][c] * d[c] for c in range(3)] for k, d in demodulation.items()})
         filtered = {k: mi.Vector3f(*values[k]) for k in BUFFER_BANDS}
         dr.eval(filtered)
@@ -565,16 +576,18 @@ class AxisAlignedFilter:
                 out[name] = by_nearest_exponent(inputs["phong_exponent"], lobes, mi.Color3f(1.0))
         return out
 
-    def _pass(self, values, names, scale, kernels, lanes, surface, step_m, taps, axis, grid: PixelGrid):
+    def _pass(self, values, names, scale, kernels, lanes, placement, surface, step_m, taps, axis, grid: PixelGrid):
         """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels
         ``lanes``; ``names[i]`` uses the kernel ``kernels[i]`` = (1 / (2 sigma^2) in m^-2, normal
         falloff f), per pixel or constant, its neighbours read as shared-exponent colours scaled
         by ``scale``. ``surface``: the depth along the ray (m) on this kind's surface, 0 where
         the pixel holds no sample of it, and the normal (``pack_surface``); ``step_m``: the
-        centre's pixel footprint (m).
+        centre's pixel footprint (m); ``placement``: (whether each pixel is a centre, its
+        lane in ``lanes``).
         The world distance to a neighbour k pixels away is taken as sqrt((k step)^2 + dz^2),
         dz the depth difference: exact for a plane seen at any slant to first order, and it
-        spares gathering positions. Returns full-size arrays with the centres replaced."""
+        spares gathering positions. Returns full-size arrays with the centres replaced, left
+        lazy: whatever reads them next (the other pass's packing) fuses the placement."""
         s = self.settings
         coord = lanes % grid.width if axis == 0 else lanes // grid.width
         extent, step = (grid.width, 1) if axis == 0 else (grid.height, grid.width)
@@ -613,15 +626,14 @@ class AxisAlignedFilter:
 
         n = dr.width(lanes)
         out = dr.while_loop((-taps, *(dr.zeros(mi.Float, n) for _ in range(4 * len(names)))), cond, body)
-        result = dict(values)
+        means = {}
         for g, name in enumerate(names):
             wsum = out[1 + 4 * g + 3]
-            new = []
-            for ch in range(3):
-                full = mi.Float(values[name][ch])  # scatter copies on write: the input stays intact
-                centre = dr.gather(mi.Float, values[name][ch], lanes)
-                mean = out[1 + 4 * g + ch] / dr.maximum(wsum * scale, 1e-30)
-                dr.scatter(full, dr.select(wsum > 0, mean, centre), lanes)
-                new.append(full)
-            result[name] = new
+            means[name] = [dr.select(wsum > 0, out[1 + 4 * g + ch] / dr.maximum(wsum * scale, 1e-30),
+                                     dr.gather(mi.Float, values[name][ch], lanes)) for ch in range(3)]
+        dr.eval(means)  # the loop's one kernel
+        centres, slot = placement
+        result = dict(values)
+        result.update({name: [dr.select(centres, dr.gather(mi.Float, c, slot), x) for c, x in zip(means[name], values[name])]
+                       for name in names})
         return result
