@@ -65,15 +65,44 @@ def test_nothing_leaks_across_the_real_virtual_boundary(plane_frame):
     b["M"] = np.where(virtual, 0.0, 1.0).astype(np.float32)
     for suffix in ("r", "v"):  # both kinds' surfaces are the plane: only the kind differs
         b[f"position_{suffix}"], b[f"normal_{suffix}"] = b["position"], b["normal"]
+    # L_glossy_free is 0 inside, so that L_glossy's control variate leaves it as it is.
+    want = {k: 1.0 if kind == "real" else 0.0 if k == "L_glossy_free" else 5.0 for k, (_, _, kind) in BUFFER_BANDS.items()}
     for k, (_, _, kind) in BUFFER_BANDS.items():
         inside = ~virtual if kind == "real" else virtual
-        value = np.where(inside, 1.0 if kind == "real" else 5.0, 100.0).astype(np.float32)
-        b[k] = np.repeat(value[..., None], 3, axis=2)
+        b[k] = np.repeat(np.where(inside, want[k], 100.0).astype(np.float32)[..., None], 3, axis=2)
     out, _ = run_filter(r, b)
     for k, (_, _, kind) in BUFFER_BANDS.items():
         inside = ~virtual if kind == "real" else virtual
         # Shared-exponent neighbours (2^-9 relative for grey); one leaking 100 would add far more.
-        assert np.allclose(out[k][inside], 1.0 if kind == "real" else 5.0, rtol=2.0**-9 + 1e-6, atol=0), k
+        assert np.allclose(out[k][inside], want[k], rtol=2.0**-9 + 1e-6, atol=0), k
+
+
+def test_the_filter_reads_the_tracers_buffers_where_they_are(plane_frame):
+    """``render`` hands the filter the tracer's Dr.Jit buffers; numpy copies of the same
+    buffers give the same result, to the bit (the stage converts them first)."""
+    r, f = plane_frame
+    device = r.trace(r.trace_settings(seed=1))
+    on_device, aovs_device = run_filter(r, device)
+    from_host, aovs_host = run_filter(r, f.buffers)
+    for k in BUFFER_BANDS:
+        assert np.array_equal(on_device[k], from_host[k]), k
+    assert all(np.array_equal(aovs_device[k], aovs_host[k]) for k in aovs_host)
+
+
+@pytest.mark.parametrize("size", [5, 9])
+def test_box_filter_is_the_mean_over_the_window(size):
+    """PixelGrid.box against scipy's uniform filter (mode "nearest"): a prime size matches
+    everywhere, a factored one (9 = 3 x 3 at stride 3) wherever its window is inside the
+    image (at the border the stages clamp apart), to fp32 rounding."""
+    from scipy.ndimage import uniform_filter
+
+    h, w = 40, 56
+    grid = PixelGrid(h, w)
+    a = np.random.default_rng(3).random((h, w)).astype(np.float32)
+    got = grid.to_numpy(grid.box([grid.to_drjit(a)], size)[0])
+    want = uniform_filter(a, size, mode="nearest")
+    inner = (slice(None), slice(None)) if size == 5 else (slice(size, -size), slice(size, -size))
+    assert np.allclose(got[inner], want[inner], atol=1e-6)
 
 
 def test_curvature_of_a_sphere_is_one_over_radius():
@@ -150,8 +179,14 @@ def test_glossy_map_is_the_lobe_filtered_environment():
     def bound(h_map, h_grid=np.pi / 64):
         return 2 * h_map**2 * n / 24 + h_grid**2 * n / 8
 
-    furnace = np.asarray(GlossyMap(constant_environment(size=(32, 64)), n)(probe)[0])
+    furnace_map = GlossyMap(constant_environment(size=(32, 64)), n)
+    furnace = np.asarray(furnace_map(probe)[0])
     assert np.max(np.abs(furnace / ((n + 2) / (n + 1)) - 1)) < bound(np.pi / 32)
+    # Its first moment under a furnace is r itself: n . V(r) = n . r for any normal n.
+    normals = rng.normal(size=(60, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    moment = np.asarray(furnace_map.with_cosine(probe, mi.Vector3f(normals.T.astype(np.float32)))[0])
+    assert np.max(np.abs(moment - np.sum(normals * r, axis=1))) < bound(np.pi / 32)
 
     env = load_environment(os.path.join(EXAMPLES, "brown_photostudio_06_1k.hdr"), rotation=(10, 40, 0))
     got = GlossyMap(env, n)(probe)

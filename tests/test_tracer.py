@@ -226,3 +226,11 @@ def test_glossy_furnace_phong_sphere():
     assert tol < 0.05  # the check has the power to see a 5 % error
     assert abs(mean) < tol + 0.003  # + 0.3 %: the pixel-mean normal stands for 4 jittered ones
     assert _phong_lobe_albedo(np.array([0, 0, -1.0]), np.array([0, 0, -1.0]), exponent) == pytest.approx(1, abs=1e-4)
+    # Nothing is in the way and there is nothing to reflect: the filter's control variate,
+    # the same samples unoccluded, is L_glossy itself.
+    assert np.allclose(b["L_glossy_free"], b["L_glossy"], rtol=1e-6, atol=0)
+    # Its expectation, k_s n . V(r) with V(r) = r under a white furnace, is k_s cos(theta_o):
+    # to the GlossyMap's quadrature (0.5 %, test_filter) and the pixel-mean normal (0.3 %).
+    cos_o = np.array([n_ @ (-p_ / np.linalg.norm(p_)) for n_, p_ in zip(b["normal"][patch].reshape(-1, 3),
+                                                                     b["position"][patch].reshape(-1, 3))])
+    assert np.allclose(b["L_glossy_expected"][patch].reshape(-1, 3)[:, 1], k_s * cos_o, rtol=0.01)

@@ -25,6 +25,8 @@ BUFFER_DOCS = {
     "E_dir_v": "direct irradiance at virtual surfaces, real + virtual scene",
     "E_ind_v": "one-bounce indirect irradiance at virtual surfaces, real + virtual scene",
     "L_glossy": "Phong-lobe reflected radiance of glossy virtual surfaces (env radiance units)",
+    "L_glossy_free": "L_glossy's samples with nothing in the way and no bounce light (environment alone)",
+    "L_glossy_expected": "L_glossy_free's expectation, k_s n . V(r) per primary sample, mean over virtual samples",
     "M": "fraction of primary samples that see a real surface (1 = real pixel)",
     "k_V": "diffuse albedo of the virtual surface (texture), mean over virtual samples",
     "position": "mean world-space position of the visible surface (metres)",
@@ -80,7 +82,7 @@ def accumulate(prim, lanes, aa: int, secondary: int) -> dict:
     def mean(x, weight, count):
         return dr.block_sum(x * weight, per_pixel) / dr.maximum(count, 1.0)
 
-    glossy = lanes.get("glossy", dr.zeros(mi.Color3f, dr.width(w_real)))
+    no_glossy = dr.zeros(mi.Color3f, dr.width(w_real))
     out = {
         "E_dir_r": mean(lanes["e_dir_r"], w_real, n_real),
         "E_dir_rv": mean(lanes["e_dir_rv"], w_real, n_real),
@@ -88,7 +90,8 @@ def accumulate(prim, lanes, aa: int, secondary: int) -> dict:
         "E_ind_rv": mean(lanes["e_ind_rv"], w_real, n_real),
         "E_dir_v": mean(lanes["e_dir_rv"], w_virt, n_virt),
         "E_ind_v": mean(lanes["e_ind_rv"], w_virt, n_virt),
-        "L_glossy": mean(glossy, w_virt, n_virt),
+        "L_glossy": mean(lanes.get("glossy", no_glossy), w_virt, n_virt),
+        "L_glossy_free": mean(lanes.get("glossy_free", no_glossy), w_virt, n_virt),
         "M": n_real / per_pixel,
         **{f"{k}_min": dr.block_reduce(dr.ReduceOp.Min, lanes[k], per_pixel)
            for k in ("dist_dir", "dist_ind", "dist_dir_r", "dist_ind_r")},
@@ -102,6 +105,7 @@ def accumulate(prim, lanes, aa: int, secondary: int) -> dict:
     n_virt_primary = dr.maximum(dr.block_sum(pw_virt, aa), 1.0)
     out["phong_exponent"] = dr.block_sum(dr.select(prim["glossy"], prim["exponent"], 0.0) * pw_virt, aa) / n_virt_primary
     out["k_V"] = dr.block_sum(prim["k_d"] * pw_virt, aa) / n_virt_primary
+    out["L_glossy_expected"] = dr.block_sum(prim["lobe_expected"] * pw_virt, aa) / n_virt_primary
     out["position"] = dr.block_sum(prim["pos"] * ones, aa) / aa
     normal_sum = dr.block_sum(prim["n"] * ones, aa)
     out["normal"] = normal_sum / dr.maximum(dr.norm(normal_sum), 1e-12)

@@ -265,8 +265,9 @@ class DirectionGrid:
         self.max = float(values.max())
         self.values = mi.Float(values.astype(np.float32).ravel())
 
-    def __call__(self, d):
-        """The tabulated function (mi.Color3f) along world unit directions (mi.Vector3f)."""
+    def bilinear(self, d) -> list:
+        """The four texels around world unit directions (mi.Vector3f) with their bilinear
+        weights: [(texel index, weight)], for lookups in any table of this grid's layout."""
         import drjit as dr
         import mitsuba as mi
 
@@ -274,10 +275,16 @@ class DirectionGrid:
         y = dr.acos(dr.clip(d.z, -1.0, 1.0)) / np.pi * self.rows - 0.5
         x0, y0 = dr.floor(x), dr.floor(y)
         tx, ty = x - x0, y - y0
-        cols = [mi.UInt32((mi.Int32(x0) + k + self.cols) % self.cols) for k in (0, 1)]
-        rows = [mi.UInt32(dr.clip(mi.Int32(y0) + k, 0, self.rows - 1)) for k in (0, 1)]
-        texel = [[dr.gather(mi.Color3f, self.values, r * self.cols + c) for c in cols] for r in rows]
-        return dr.lerp(dr.lerp(texel[0][0], texel[0][1], tx), dr.lerp(texel[1][0], texel[1][1], tx), ty)
+        cols = [(mi.UInt32((mi.Int32(x0) + k + self.cols) % self.cols), w) for k, w in ((0, 1 - tx), (1, tx))]
+        rows = [(mi.UInt32(dr.clip(mi.Int32(y0) + k, 0, self.rows - 1)), w) for k, w in ((0, 1 - ty), (1, ty))]
+        return [(r * self.cols + c, wr * wc) for r, wr in rows for c, wc in cols]
+
+    def __call__(self, d):
+        """The tabulated function (mi.Color3f) along world unit directions (mi.Vector3f)."""
+        import drjit as dr
+        import mitsuba as mi
+
+        return sum(w * dr.gather(mi.Color3f, self.values, i) for i, w in self.bilinear(d))
 
 
 class IrradianceMap(DirectionGrid):
@@ -299,7 +306,12 @@ class GlossyMap(DirectionGrid):
     integral of L(w) max(0, w . r)^n dw (the lobe's cosine with the normal left out),
     tabulated once per map and exponent on 64 x 128 directions from the map averaged to
     64 x 128 texels. The 2.8-degree spacing resolves lobes up to n ~ 100 (standard deviation
-    ~ 1 / sqrt(n)); sharper ones get a blurrier G, still a smooth positive function."""
+    ~ 1 / sqrt(n)); sharper ones get a blurrier G, still a smooth positive function.
+
+    With it, the lobe's first moment V(r) = (n + 2) / (2 pi) integral of L(w) max(0, w . r)^n
+    w dw (``moment``, one grid per world axis), so that the radiance with the normal's cosine,
+    the tracer's unoccluded L_glossy / k_s, is n . V(r) (``with_cosine``): exact while the
+    lobe stays above the horizon, too small by the part of it below where it does not."""
 
     def __init__(self, env: Environment, exponent: float, rows: int = 64):
         super().__init__(rows)
@@ -314,6 +326,27 @@ class GlossyMap(DirectionGrid):
         weighted = (pooled.reshape(-1, 3) * solid_angle[:, None]).astype(np.float32)
         d_world = d_world.astype(np.float32)
         grid = self.directions().astype(np.float32)
-        values = np.concatenate([np.maximum(chunk @ d_world.T, 0.0) ** np.float32(exponent) @ weighted
+        # Per source direction, its weighted radiance and that times each world axis: one
+        # product for G and the three moment components.
+        sources = np.concatenate([weighted] + [weighted * d_world[:, axis:axis + 1] for axis in range(3)], axis=1)
+        values = np.concatenate([np.maximum(chunk @ d_world.T, 0.0) ** np.float32(exponent) @ sources
                                  for chunk in np.array_split(grid, max(1, grid.shape[0] // 1024))])
-        self.set_values(values * (exponent + 2) / (2 * np.pi))
+        values *= (exponent + 2) / (2 * np.pi)
+        self.set_values(values[:, :3])
+        import mitsuba as mi
+
+        self.moment = [mi.Float(np.ascontiguousarray(values[:, 3 * axis: 3 * axis + 3], np.float32).ravel())
+                       for axis in (1, 2, 3)]
+
+    def with_cosine(self, r, n, active=True):
+        """n . V(r) (mi.Color3f): the lobe's radiance about r on a surface of normal n,
+        weighted by the cosine with n (r, n world unit vectors, mi.Vector3f; ``active``:
+        where to look up, elsewhere 0). One set of texel weights for the three components."""
+        import drjit as dr
+        import mitsuba as mi
+
+        out = mi.Color3f(0.0)
+        for i, w in self.bilinear(r):
+            for axis in range(3):
+                out += (w * n[axis]) * dr.gather(mi.Color3f, self.moment[axis], i, active)
+        return out

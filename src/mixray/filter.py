@@ -87,6 +87,9 @@ BUFFER_BANDS = {
     "E_dir_v": ("direct", "lambda_dir_max", "virtual"),
     "E_ind_v": ("indirect", "lambda_ind_max", "virtual"),
     "L_glossy": ("glossy", "dist_dir_min", "virtual"),
+    # L_glossy's samples with nothing in the way, filtered with L_glossy's kernel: its
+    # control variate (``AxisAlignedFilter.glossy_control_variate``).
+    "L_glossy_free": ("glossy", "dist_dir_min", "virtual"),
 }
 # Real pairs share one kernel: the composite uses the matte E_rv / E_r, whose noise largely
 # cancels (same rays) only if one kernel filters both.
@@ -322,7 +325,8 @@ def by_nearest_exponent(exponent, per_exponent: dict, default):
 DEMODULATION_FLOOR = 1e-3
 
 # The tracer buffers the band and filter stage reads (besides BUFFER_BANDS' values).
-SURFACE_BUFFERS = ("M", "position", "normal", "position_r", "normal_r", "position_v", "normal_v", "phong_exponent")
+SURFACE_BUFFERS = ("M", "position", "normal", "position_r", "normal_r", "position_v", "normal_v", "phong_exponent",
+                   "L_glossy_expected")
 
 
 def filter_inputs(grid: PixelGrid, buffers: dict, lobe_bands: dict[float, float]) -> dict:
@@ -548,9 +552,22 @@ class AxisAlignedFilter:
                 values = self._pass(values, names, scale, kernels, centre, (holds, slot), surface, step_m, taps, axis,
                                     grid)
             values.update({k: [values[k][c] * d[c] for c in range(3)] for k, d in demodulation.items()})
+            if kind == "virtual":
+                values["L_glossy"] = self.glossy_control_variate(inputs, values["L_glossy"], values["L_glossy_free"])
         filtered = {k: mi.Vector3f(*values[k]) for k in BUFFER_BANDS}
         dr.eval(filtered)
         return filtered, sig_px
+
+    @staticmethod
+    def glossy_control_variate(inputs: dict, lobe: list, free: list) -> list:
+        """Filtered L_glossy with the unoccluded lobe radiance of the same samples as a
+        control variate: F(L) - F(L_free) + E[L_free], E[L_free] = ``L_glossy_expected``
+        (k_s n . V(r), exact in expectation up to the lobe's part below the horizon). The two
+        filtered buffers share the environment's sampling noise (per-pixel correlation 0.94
+        on the glossy scene), which cancels; what is left is the noise of the occlusion and
+        the reflected scene. Clamped at 0 (radiance). Per channel, mi.Float lists."""
+        expected = inputs["L_glossy_expected"]
+        return [dr.maximum(lob - f + expected[c], 0.0) for c, (lob, f) in enumerate(zip(lobe, free))]
 
     def _demodulation(self, inputs: dict, names: list, suffix: str, cam) -> dict:
         """What each buffer is divided by before filtering (and multiplied by after), the

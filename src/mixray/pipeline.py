@@ -94,7 +94,7 @@ class Renderer:
     def trace(self, settings: TraceSettings) -> dict:
         """The two-mode tracer's per-pixel buffers, as Dr.Jit arrays (what ``render`` hands
         the filter stage)."""
-        return tracer.trace(self.realmap, self.virtual, self.env, self.cam_radiance, settings)
+        return tracer.trace(self.realmap, self.virtual, self.env, self.cam_radiance, settings, self.filter.glossy_maps)
 
     def render(self, seed: int | None = None, filtered: bool = True, aa: int | None = None,
                secondary: int | None = None) -> Frame:

@@ -269,6 +269,10 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
     if glossy_scene:
         out["glossy"] = glossy_radiance(p, env, d_env, l_env, pdf_env, cos_env, unoccluded_rv, wi, pdf_i, cos_i,
                                         valid, l_ind_rv, ~dr.isfinite(hit_dist_v) & ~hit_r, lobe_prob)
+        # The same samples with nothing in the way and no bounce light: the filter's ratio
+        # estimator divides by it, and the environment's sampling noise cancels.
+        out["glossy_free"] = glossy_radiance(p, env, d_env, l_env, pdf_env, cos_env, lit, wi, pdf_i, cos_i,
+                                             valid, zero, valid, lobe_prob)
     return out
 
 
@@ -345,9 +349,28 @@ def shade_virtual_hit(ray, realmap, virtual, env_sample):
     return dr.select(visible, k_d * l_env * (cos_env / (np.pi * pdf_env)), mi.Color3f(0.0))
 
 
-def trace(realmap, virtual, env, cam_radiance, settings: TraceSettings):
+def expected_lobe_radiance(prim, glossy_maps: dict):
+    """Per primary sample, what the glossy estimator averages to with nothing in the way and
+    no bounce light: k_s n . V(r) (``envmap.GlossyMap.with_cosine``, the map of the
+    sample's Phong exponent; 0 for other surfaces). The filter's ratio estimator multiplies
+    by it (mi.Color3f)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    n, wo = prim["n"], prim["wo"]
+    mirror = 2 * dr.dot(n, wo) * n - wo
+    out = mi.Color3f(0.0)
+    for exponent, glossy in glossy_maps.items():
+        mine = prim["glossy"] & (prim["exponent"] == exponent)
+        out = dr.select(mine, glossy.with_cosine(mirror, n, mine), out)
+    return prim["k_s"] * out
+
+
+def trace(realmap, virtual, env, cam_radiance, settings: TraceSettings, glossy_maps: dict | None = None):
     """Run Algorithm 1 over the whole frame and return the per-pixel buffers, as Dr.Jit
-    arrays (``buffers.to_numpy_buffers`` makes host copies)."""
+    arrays (``buffers.to_numpy_buffers`` makes host copies). ``glossy_maps``: a
+    ``GlossyMap`` per Phong exponent of the scene's glossy materials."""
     prim = trace_primary(realmap, virtual, settings)
+    prim["lobe_expected"] = expected_lobe_radiance(prim, glossy_maps or {})
     lanes = trace_secondary(prim, realmap, virtual, env, cam_radiance, settings)
     return accumulate(prim, lanes, settings.aa, settings.secondary)
