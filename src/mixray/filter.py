@@ -32,7 +32,9 @@ printed as stripes through the filtered shadows. Measured with the rest as befor
 (below), sun 0.0080, desk 0.0052. L_glossy likewise, by G(r) (``envmap.GlossyMap``), the
 lobe-filtered environment along the mirror direction: the environment's reflection is
 taken out, its occlusion and the reflected real scene are left; glossy 0.00573 -> 0.00495
-(its normal kernel kept: k = 0.5 / 0.7 / 1.5 measured 0.00506 / 0.00495 / 0.00547).
+(its normal kernel kept: k = 0.5 / 0.7 / 1.5 measured 0.00506 / 0.00495 / 0.00547). Its
+sampling noise is then cancelled by a control variate, the same samples unoccluded
+(``glossy_control_variate``, docs/fourier.md): glossy 0.00481 -> 0.00451.
 
 Filter: per quantity a world-space Gaussian of standard deviation sigma = c / Omega. The
 response exp(-(sigma omega)^2 / 2) is exp(-c^2 / 2) at the estimate Omega; the estimate
@@ -62,7 +64,8 @@ per tap for the real kind instead of the 8 of fp16 pairs. Textures multiply afte
 filtering (composite stage).
 
 Everything from the tracer's buffers on runs as Dr.Jit kernels over one lane per pixel
-(``PixelGrid``), the same code on CPU and GPU; NumPy only carries the buffers in and out.
+(``PixelGrid``), the same code on CPU and GPU; the buffers come in as the tracer left them
+(Dr.Jit arrays; numpy copies are converted), NumPy only takes the results out.
 """
 
 from __future__ import annotations
@@ -438,7 +441,7 @@ def _power_of_two(exponent):
     return dr.reinterpret_array(mi.Float, mi.UInt32(exponent + 127) << 23)
 
 
-def pack_shared_exponent(rgb, scale: float):
+def pack_shared_exponent(rgb, scale):
     """A non-negative colour (three mi.Float), times ``scale`` (a power of two that keeps it
     below 1/2), as one mi.UInt32 per pixel: three 9-bit mantissas and a 5-bit exponent e
     shared by the channels (as OpenGL's RGB9_E5), each channel round(x 2^(9 - e)), e the
@@ -547,7 +550,8 @@ class AxisAlignedFilter:
             dr.eval(values)
             # One scale for the kind's buffers: 5 exponent bits span 2^31, so a buffer smaller
             # than the largest loses nothing above 2^-31 of the largest's values.
-            scale = unit_scale([c for k in names for c in values[k]])
+            # Opaque: as a literal, every new power of two would compile new pass kernels.
+            scale = dr.opaque(mi.Float, unit_scale([c for k in names for c in values[k]]))
             for axis in (0, 1):
                 values = self._pass(values, names, scale, kernels, centre, (holds, slot), surface, step_m, taps, axis,
                                     grid)
@@ -561,13 +565,19 @@ class AxisAlignedFilter:
     @staticmethod
     def glossy_control_variate(inputs: dict, lobe: list, free: list) -> list:
         """Filtered L_glossy with the unoccluded lobe radiance of the same samples as a
-        control variate: F(L) - F(L_free) + E[L_free], E[L_free] = ``L_glossy_expected``
-        (k_s n . V(r), exact in expectation up to the lobe's part below the horizon). The two
-        filtered buffers share the environment's sampling noise (per-pixel correlation 0.94
-        on the glossy scene), which cancels; what is left is the noise of the occlusion and
-        the reflected scene. Clamped at 0 (radiance). Per channel, mi.Float lists."""
+        control variate: F(L) - beta (F(L_free) - E[L_free]), E[L_free] =
+        ``L_glossy_expected`` (k_s n . V(r), exact in expectation up to the lobe's part below
+        the horizon). The two share the environment's sampling noise where nothing is in the
+        way (per-pixel correlation 0.94 on the glossy scene), which cancels. With L = v L_free
+        + B (v the visible fraction, B the reflected scene), the best beta, Cov(L, L_free) /
+        Var(L_free), is v: estimated as F(L) / F(L_free) clipped to [0, 1] (1 also where the
+        reflected scene outweighs the environment). beta = 1 throughout added L_free's noise
+        where a real occluder hides a sun from the lobe (ground-truth outdoor scene, filter
+        error 0.0127 -> 0.0143; with this beta 0.0125). Clamped at 0 (radiance). Per channel,
+        mi.Float lists."""
         expected = inputs["L_glossy_expected"]
-        return [dr.maximum(lob - f + expected[c], 0.0) for c, (lob, f) in enumerate(zip(lobe, free))]
+        return [dr.maximum(lob - dr.clip(lob / dr.maximum(f, 1e-30), 0.0, 1.0) * (f - expected[c]), 0.0)
+                for c, (lob, f) in enumerate(zip(lobe, free))]
 
     def _demodulation(self, inputs: dict, names: list, suffix: str, cam) -> dict:
         """What each buffer is divided by before filtering (and multiplied by after), the

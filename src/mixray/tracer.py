@@ -22,7 +22,9 @@ Estimators (E = irradiance, env radiance units; a white furnace of radiance L gi
   sample, tested against virtual and real geometry; a real (screen-space) hit takes its
   radiance from the camera image, L_cam / exposure.
 * glossy radiance reaches the environment by both strategies, the table sample and the
-  BRDF sample that escapes, combined by MIS (``glossy_radiance``).
+  BRDF sample that escapes, combined by MIS (``glossy_radiance``); the same estimate with
+  nothing in the way (``glossy_free``) and, per primary sample, its expectation
+  (``expected_lobe_radiance``) are the filter's control variate for it.
 
 Sampling: a pixel's 16 secondary samples are stratified, 16 strata of the table's CDF for
 the environment sample and a 4 x 4 grid for the BRDF sample, and interleaved over 4 x 4
