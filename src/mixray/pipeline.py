@@ -65,10 +65,12 @@ class Renderer:
             self.direct_band = DirectBand(environment_power(scene.environment.radiance))
             self.env_band = self.direct_band.be
             self.irradiance = IrradianceMap(self.table)
-            glossy_maps = {n: GlossyMap(scene.environment, n)
-                           for n in {o.material.exponent for o in scene.objects if o.material.glossy}}
+            # Per Phong exponent of the scene: the filter demodulates by G, the tracer returns
+            # the lobe's unoccluded expectation from its first moment.
+            self.glossy_maps = {n: GlossyMap(scene.environment, n)
+                                for n in {o.material.exponent for o in scene.objects if o.material.glossy}}
         self.filter = AxisAlignedFilter(self.realmap.shape_hw, scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3],
-                                        self.direct_band, self.irradiance, glossy_maps, FilterSettings())
+                                        self.direct_band, self.irradiance, self.glossy_maps, FilterSettings())
         with timed(self.setup_timings, "virtual_scene"):
             self.virtual = VirtualScene(scene.objects)
         with timed(self.setup_timings, "exposure"):
@@ -94,7 +96,7 @@ class Renderer:
     def trace(self, settings: TraceSettings) -> dict:
         """The two-mode tracer's per-pixel buffers, as Dr.Jit arrays (what ``render`` hands
         the filter stage)."""
-        return tracer.trace(self.realmap, self.virtual, self.env, self.cam_radiance, settings, self.filter.glossy_maps)
+        return tracer.trace(self.realmap, self.virtual, self.env, self.cam_radiance, settings, self.glossy_maps)
 
     def render(self, seed: int | None = None, filtered: bool = True, aa: int | None = None,
                secondary: int | None = None) -> Frame:
