@@ -314,6 +314,8 @@ class GlossyMap(DirectionGrid):
     lobe stays above the horizon, too small by the part of it below where it does not."""
 
     def __init__(self, env: Environment, exponent: float, rows: int = 64):
+        import mitsuba as mi
+
         super().__init__(rows)
         radiance = env.radiance
         fy, fx = max(1, radiance.shape[0] // rows), max(1, radiance.shape[1] // (2 * rows))
@@ -333,8 +335,6 @@ class GlossyMap(DirectionGrid):
                                  for chunk in np.array_split(grid, max(1, grid.shape[0] // 1024))])
         values *= (exponent + 2) / (2 * np.pi)
         self.set_values(values[:, :3])
-        import mitsuba as mi
-
         self.moment = [mi.Float(np.ascontiguousarray(values[:, 3 * axis: 3 * axis + 3], np.float32).ravel())
                        for axis in (1, 2, 3)]
 

@@ -476,8 +476,8 @@ def _per_array(arrays: dict, fn) -> dict:
 
 
 class AxisAlignedFilter:
-    """The bandwidth + filter stage as Dr.Jit kernels (same code on CPU and GPU): numpy
-    buffers in, numpy filtered buffers and AOVs out."""
+    """The bandwidth + filter stage as Dr.Jit kernels (same code on CPU and GPU): the
+    tracer's buffers in (Dr.Jit arrays or numpy copies), numpy filtered buffers and AOVs out."""
 
     def __init__(self, shape_hw, intrinsics, camera_pos, direct_band: DirectBand, irradiance: IrradianceMap,
                  glossy_maps: dict[float, GlossyMap] | None = None, settings: FilterSettings | None = None):
@@ -588,20 +588,17 @@ class AxisAlignedFilter:
         environment's reflection is taken out, what is left is its occlusion and the
         reflected scene)."""
         normal = inputs[f"normal_{suffix}"]
-        unoccluded = dr.maximum(self.irradiance(normal), DEMODULATION_FLOOR * self.irradiance.max)
-        out = {}
-        for name in names:
-            model = BUFFER_BANDS[name][0]
-            if model == "direct":
-                out[name] = unoccluded  # one lookup for the kind's direct buffers
-            elif model == "glossy" and self.glossy_maps:
-                to_cam = cam - inputs[f"position_{suffix}"]
-                wo = to_cam / dr.maximum(dr.norm(to_cam), 1e-9)  # 0 where the pixel has no such surface
-                mirror = 2 * dr.dot(normal, wo) * normal - wo
-                lobes = {n: dr.maximum(glossy(mirror), DEMODULATION_FLOOR * glossy.max)
-                         for n, glossy in self.glossy_maps.items()}
-                out[name] = by_nearest_exponent(inputs["phong_exponent"], lobes, mi.Color3f(1.0))
-        return out
+        models = {BUFFER_BANDS[name][0] for name in names}
+        per_model = {}  # one lookup per model for the kind's buffers
+        if "direct" in models:
+            per_model["direct"] = dr.maximum(self.irradiance(normal), DEMODULATION_FLOOR * self.irradiance.max)
+        if "glossy" in models and self.glossy_maps:
+            to_cam = cam - inputs[f"position_{suffix}"]
+            wo = to_cam / dr.maximum(dr.norm(to_cam), 1e-9)  # 0 where the pixel has no such surface
+            mirror = mi.reflect(wo, normal)
+            lobes = {n: dr.maximum(glossy(mirror), DEMODULATION_FLOOR * glossy.max) for n, glossy in self.glossy_maps.items()}
+            per_model["glossy"] = by_nearest_exponent(inputs["phong_exponent"], lobes, mi.Color3f(1.0))
+        return {name: per_model[BUFFER_BANDS[name][0]] for name in names if BUFFER_BANDS[name][0] in per_model}
 
     def _pass(self, values, names, scale, kernels, lanes, placement, surface, step_m, taps, axis, grid: PixelGrid):
         """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels

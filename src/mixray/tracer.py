@@ -164,8 +164,9 @@ def trace_primary(realmap, virtual, settings: TraceSettings):
 def phong_lobe(wo, n, wi, exponent):
     """cos^n(alpha) of the modified Phong lobe, alpha between wi and the mirror of wo."""
     import drjit as dr
+    import mitsuba as mi
 
-    r = 2 * dr.dot(n, wo) * n - wo
+    r = mi.reflect(wo, n)
     return dr.power(dr.maximum(dr.dot(r, wi), 0.0), exponent), r
 
 
@@ -271,8 +272,8 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
     if glossy_scene:
         out["glossy"] = glossy_radiance(p, env, d_env, l_env, pdf_env, cos_env, unoccluded_rv, wi, pdf_i, cos_i,
                                         valid, l_ind_rv, ~dr.isfinite(hit_dist_v) & ~hit_r, lobe_prob)
-        # The same samples with nothing in the way and no bounce light: the filter's ratio
-        # estimator divides by it, and the environment's sampling noise cancels.
+        # The same samples with nothing in the way and no bounce light: the filter's control
+        # variate, whose environment sampling noise L_glossy shares.
         out["glossy_free"] = glossy_radiance(p, env, d_env, l_env, pdf_env, cos_env, lit, wi, pdf_i, cos_i,
                                              valid, zero, valid, lobe_prob)
     return out
@@ -354,13 +355,13 @@ def shade_virtual_hit(ray, realmap, virtual, env_sample):
 def expected_lobe_radiance(prim, glossy_maps: dict):
     """Per primary sample, what the glossy estimator averages to with nothing in the way and
     no bounce light: k_s n . V(r) (``envmap.GlossyMap.with_cosine``, the map of the
-    sample's Phong exponent; 0 for other surfaces). The filter's ratio estimator multiplies
-    by it (mi.Color3f)."""
+    sample's Phong exponent; 0 for other surfaces): the expectation of the filter's control
+    variate (mi.Color3f)."""
     import drjit as dr
     import mitsuba as mi
 
-    n, wo = prim["n"], prim["wo"]
-    mirror = 2 * dr.dot(n, wo) * n - wo
+    n = prim["n"]
+    mirror = mi.reflect(prim["wo"], n)
     out = mi.Color3f(0.0)
     for exponent, glossy in glossy_maps.items():
         mine = prim["glossy"] & (prim["exponent"] == exponent)
