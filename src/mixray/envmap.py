@@ -294,10 +294,14 @@ class IrradianceMap(DirectionGrid):
     holds the table's mean of L cos / pdf. The 5.6-degree spacing is far below the clamped
     cosine's smoothness."""
 
-    def __init__(self, table: EnvTable):
+    def __init__(self, table: EnvTable, luminance_range=(0.0, np.inf)):
+        """``luminance_range``: [low, high) of the entries' luminance counted (the tracer's
+        split of the direct estimate into the map's bright part and the rest)."""
         super().__init__(32)
         dirs, radiance, pdf = table.to_numpy()
-        self.set_values(np.maximum(self.directions() @ dirs.T, 0.0) @ (radiance / pdf[:, None]) / table.size)
+        lum = radiance @ LUMINANCE
+        counted = ((lum >= luminance_range[0]) & (lum < luminance_range[1]))[:, None]
+        self.set_values(np.maximum(self.directions() @ dirs.T, 0.0) @ (radiance * counted / pdf[:, None]) / table.size)
 
 
 class GlossyMap(DirectionGrid):

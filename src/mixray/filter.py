@@ -96,7 +96,20 @@ BUFFER_BANDS = {
 }
 # Real pairs share one kernel: the composite uses the matte E_rv / E_r, whose noise largely
 # cancels (same rays) only if one kernel filters both.
-PAIRS = (("E_dir_r", "E_dir_rv"), ("E_ind_r", "E_ind_rv"))
+# Where the environment is split (``bright_threshold``), the direct buffers' part from the
+# map's bright texels is filtered on its own band ("sun"), E_dir_* on the rest's.
+SUN_BANDS = {
+    "E_sun_r": ("sun", "lambda_dir_r_max", "real"),
+    "E_sun_rv": ("sun", "lambda_dir_max", "real"),
+    "E_sun_v": ("sun", "lambda_dir_max", "virtual"),
+}
+PAIRS = (("E_dir_r", "E_dir_rv"), ("E_ind_r", "E_ind_rv"), ("E_sun_r", "E_sun_rv"))
+# The split: texels within BRIGHT_FRACTION of the brightest's luminance form the bright part,
+# kept apart where they hold at least BRIGHT_MIN_SHARE of the map's power and their band is at
+# least BRIGHT_BAND_RATIO times the rest's.
+BRIGHT_FRACTION = 0.01
+BRIGHT_MIN_SHARE = 0.1
+BRIGHT_BAND_RATIO = 2.0
 
 
 @dataclass
@@ -145,6 +158,53 @@ def environment_power(radiance: np.ndarray, l_max: int = 64) -> np.ndarray:
     if power[1:].sum() <= 1e-6 * power[0]:  # constant up to quadrature error (~1e-9 per l): no band
         power[1:] = 0.0
     return power
+
+
+@dataclass
+class DirectPart:
+    """A part of the environment's direct light as the filter sees it: the band of its
+    irradiance per pixel and its unoccluded irradiance D(n), the demodulator."""
+
+    band: "DirectBand"
+    irradiance: IrradianceMap
+
+
+def bright_threshold(radiance: np.ndarray) -> float | None:
+    """The luminance (env units) from which a texel belongs to the map's bright part (a sun,
+    a window, a lamp), or None where splitting it off does not pay (see BRIGHT_*).
+
+    Why split: the bright part sets the direct band near occluders (quarry_01: Be 61 for its
+    7 sun texels, 19 for the rest), while most of the noise, in a shadow all of it, is the
+    rest's; one buffer filtered with the higher band keeps that noise. Split, each is
+    filtered on its own band. The threshold sits between two texel luminances (midway), so
+    float rounding of a texel's luminance does not move it across."""
+    from .envmap import LUMINANCE
+
+    lum = (radiance @ LUMINANCE).ravel()
+    cut = BRIGHT_FRACTION * float(lum.max())
+    inside, outside = lum[lum >= cut], lum[lum < cut]
+    if outside.size == 0:
+        return None
+    sin_theta = np.repeat(np.sin(np.pi * (np.arange(radiance.shape[0]) + 0.5) / radiance.shape[0]), radiance.shape[1])
+    if (lum * sin_theta)[lum >= cut].sum() < BRIGHT_MIN_SHARE * (lum * sin_theta).sum():
+        return None
+    tau = 0.5 * (float(inside.min()) + float(outside.max()))
+    bright = (radiance @ LUMINANCE >= tau)[..., None]
+    if environment_band(radiance * bright) < BRIGHT_BAND_RATIO * environment_band(radiance * ~bright):
+        return None
+    return tau
+
+
+def direct_parts(radiance: np.ndarray, table, tau: float | None) -> dict[str, DirectPart]:
+    """The filter's direct parts: {"direct": the whole map} or, split at luminance ``tau``,
+    {"direct": the rest, "sun": the bright part}; ``table``: the tracer's EnvTable."""
+    from .envmap import LUMINANCE
+
+    if tau is None:
+        return {"direct": DirectPart(DirectBand(environment_power(radiance)), IrradianceMap(table))}
+    bright = (radiance @ LUMINANCE >= tau)[..., None]
+    return {"direct": DirectPart(DirectBand(environment_power(radiance * ~bright)), IrradianceMap(table, (0.0, tau))),
+            "sun": DirectPart(DirectBand(environment_power(radiance * bright)), IrradianceMap(table, (tau, np.inf)))}
 
 
 def environment_band(radiance: np.ndarray, l_max: int = 64, fraction: float = 0.99) -> float:
@@ -332,11 +392,11 @@ SURFACE_BUFFERS = ("M", "position", "normal", "position_r", "normal_r", "positio
                    "L_glossy_expected")
 
 
-def filter_inputs(grid: PixelGrid, buffers: dict, lobe_bands: dict[float, float]) -> dict:
+def filter_inputs(grid: PixelGrid, buffers: dict, lobe_bands: dict[float, float], buffer_bands: dict = BUFFER_BANDS) -> dict:
     """The tracer's buffers the stage reads, as Dr.Jit arrays (numpy copies are converted,
     in one kernel), and ``brho``, Brho (rad^-1) per pixel from its Phong exponent
     (``lobe_bands``: the scene's exponents -> flatland.brho_phong; 0 where not glossy)."""
-    names = {*SURFACE_BUFFERS, *BUFFER_BANDS, *(v[1] for v in BUFFER_BANDS.values())}
+    names = {*SURFACE_BUFFERS, *buffer_bands, *(v[1] for v in buffer_bands.values())}
     # The tracer's 3-vectors are Point3f / Normal3f / Color3f: one type (Vector3f) for gathers.
     out = {k: grid.to_drjit(buffers[k]) if isinstance(buffers[k], np.ndarray)
            else mi.Vector3f(buffers[k]) if dr.depth_v(buffers[k]) > 1 else buffers[k] for k in names}
@@ -347,45 +407,47 @@ def filter_inputs(grid: PixelGrid, buffers: dict, lobe_bands: dict[float, float]
 
 
 def pixel_bands(grid: PixelGrid, inputs: dict, camera_pos: np.ndarray, settings: FilterSettings,
-                direct_band: DirectBand) -> dict:
-    """Omega (rad / m, mi.Float) per pixel for every filtered buffer; ``inputs``:
-    ``filter_inputs``; ``camera_pos``: world metres; Be is ``direct_band.be``."""
+                direct_bands: dict, env_band: float, buffer_bands: dict = BUFFER_BANDS) -> dict:
+    """Omega (rad / m, mi.Float) per pixel for every buffer of ``buffer_bands``; ``inputs``:
+    ``filter_inputs``; ``camera_pos``: world metres; ``direct_bands``: a DirectBand per direct
+    model ("direct", and "sun" where the map is split); ``env_band``: the whole map's Be
+    (the glossy model's)."""
     pos, brho = inputs["position"], inputs["brho"]
     kappa = curvature(grid, pos, inputs["normal"], inputs["M"] >= 0.5)
     d_cam = dr.norm(pos - mi.Vector3f(*map(float, camera_pos)))
-    slopes = occluder_slopes(grid, {d: slope_buffer(d, inputs[d]) for d in {v[1] for v in BUFFER_BANDS.values()}})
+    slopes = occluder_slopes(grid, {d: slope_buffer(d, inputs[d]) for d in {v[1] for v in buffer_bands.values()}})
     by_model = {}  # buffers of one model and slope share their band (e.g. E_dir_rv, E_dir_v)
-    for model, dist, _ in BUFFER_BANDS.values():
+    for model, dist, _ in buffer_bands.values():
         if (model, dist) in by_model:
             continue
         lam = slopes[dist]
-        if model == "direct":
-            omega = direct_band(kappa, lam)
+        if model in direct_bands:
+            omega = direct_bands[model](kappa, lam)
         elif model == "indirect":
             omega = (kappa + 2 * lam) * settings.bf
         else:
-            omega = (kappa + lam) * direct_band.be + (kappa + lam + 1.0 / dr.maximum(d_cam, 1e-3)) * brho + lam * settings.bf
+            omega = (kappa + lam) * env_band + (kappa + lam + 1.0 / dr.maximum(d_cam, 1e-3)) * brho + lam * settings.bf
         by_model[model, dist] = omega
-    bands = {name: by_model[model, dist] for name, (model, dist, _) in BUFFER_BANDS.items()}
+    bands = {name: by_model[model, dist] for name, (model, dist, _) in buffer_bands.items()}
     # Each pair takes the higher of its two bands (the narrower filter, conservative for
     # both). Measured on the eval scenes, composite RMSE 0.0066 -> 0.0064 (desk), 0.021 ->
     # 0.014 (sun) against filtering each with its own band.
-    for real_only, real_virtual in PAIRS:
+    for real_only, real_virtual in (p for p in PAIRS if p[0] in bands):
         paired = dr.maximum(bands[real_only], bands[real_virtual])
         bands[real_only], bands[real_virtual] = paired, paired
     dr.eval(bands)
     return bands
 
 
-def normal_bands(settings: FilterSettings, brho) -> dict:
+def normal_bands(settings: FilterSettings, brho, buffer_bands: dict = BUFFER_BANDS) -> dict:
     """Band (rad^-1) of each filtered quantity as a function of the normal's direction: how
     fast it changes when a neighbour's normal turns (the kappa term of the flatland bound,
     for a normal that jumps rather than bends, e.g. across depth-sensor quantisation steps).
     Indirect: Bf; glossy: Brho(n) (``brho``, per pixel); direct: 0, as it is filtered
     demodulated by D(n), which takes the normal's effect out (with the kernel of the
     cosine-filtered map's band kept, sun 0.0086 vs 0.0080)."""
-    per_model = {"direct": 0.0, "indirect": settings.bf, "glossy": brho}
-    return {name: per_model[model] for name, (model, _, _) in BUFFER_BANDS.items()}
+    per_model = {"direct": 0.0, "sun": 0.0, "indirect": settings.bf, "glossy": brho}
+    return {name: per_model[model] for name, (model, _, _) in buffer_bands.items()}
 
 
 OCTAHEDRAL_BITS = 8
@@ -479,29 +541,33 @@ class AxisAlignedFilter:
     """The bandwidth + filter stage as Dr.Jit kernels (same code on CPU and GPU): the
     tracer's buffers in (Dr.Jit arrays or numpy copies), numpy filtered buffers and AOVs out."""
 
-    def __init__(self, shape_hw, intrinsics, camera_pos, direct_band: DirectBand, irradiance: IrradianceMap,
+    def __init__(self, shape_hw, intrinsics, camera_pos, direct: dict[str, DirectPart], env_band: float,
                  glossy_maps: dict[float, GlossyMap] | None = None, settings: FilterSettings | None = None):
-        """``shape_hw``: the image's (height, width); ``glossy_maps``: a ``GlossyMap`` per
-        Phong exponent of the scene's glossy materials."""
+        """``shape_hw``: the image's (height, width); ``direct``: ``direct_parts``, whose
+        "sun" part, where there is one, adds the E_sun_* buffers (``SUN_BANDS``);
+        ``env_band``: the whole map's Be; ``glossy_maps``: a ``GlossyMap`` per Phong exponent
+        of the scene's glossy materials."""
         self.shape_hw = tuple(shape_hw)
         self.intr = intrinsics
         self.camera_pos = np.asarray(camera_pos, np.float64)
-        self.direct_band = direct_band
-        self.irradiance = irradiance
+        self.direct = direct
+        self.env_band = env_band
+        self.buffer_bands = {**BUFFER_BANDS, **(SUN_BANDS if "sun" in direct else {})}
         self.glossy_maps = glossy_maps or {}
         self.lobe_bands = {n: brho_phong(n) for n in self.glossy_maps}
         self.settings = settings or FilterSettings()
 
     def __call__(self, buffers: dict) -> tuple[dict, dict]:
-        """Filtered copies of the BUFFER_BANDS buffers, and the AOVs (band, sigma_px), numpy;
+        """Filtered copies of the ``buffer_bands`` buffers, and the AOVs (band, sigma_px), numpy;
         ``buffers``: the tracer's, Dr.Jit arrays or numpy copies."""
         grid = PixelGrid(*self.shape_hw)
-        inputs = filter_inputs(grid, buffers, self.lobe_bands)
-        bands = pixel_bands(grid, inputs, self.camera_pos, self.settings, self.direct_band)
-        angular = normal_bands(self.settings, inputs["brho"])
+        inputs = filter_inputs(grid, buffers, self.lobe_bands, self.buffer_bands)
+        bands = pixel_bands(grid, inputs, self.camera_pos, self.settings, {k: p.band for k, p in self.direct.items()},
+                            self.env_band, self.buffer_bands)
+        angular = normal_bands(self.settings, inputs["brho"], self.buffer_bands)
         filtered, sig_px = self.filter(grid, inputs, bands, angular)
-        aovs = {**_per_array({f"band_{k}": bands[k] for k in BUFFER_BANDS}, grid.to_numpy),
-                **_per_array({f"sigma_px_{k}": sig_px[k] for k in BUFFER_BANDS}, grid.to_numpy)}
+        aovs = {**_per_array({f"band_{k}": bands[k] for k in self.buffer_bands}, grid.to_numpy),
+                **_per_array({f"sigma_px_{k}": sig_px[k] for k in self.buffer_bands}, grid.to_numpy)}
         return {k: grid.to_numpy(v) for k, v in filtered.items()}, aovs
 
     def filter(self, grid: PixelGrid, inputs: dict, bands: dict, angular: dict) -> tuple[dict, dict]:
@@ -513,14 +579,18 @@ class AxisAlignedFilter:
         metres_per_px = dr.norm(inputs["position"] - cam) / (0.5 * (self.intr.fx + self.intr.fy))
         cap = s.max_radius_px / s.radius_in_sigmas
         sig_px = _per_array(bands, lambda b: dr.minimum(s.width_factor / dr.maximum(b, 1e-6) / dr.maximum(metres_per_px, 1e-6), cap))
-        values = {k: [inputs[k][c] for c in range(3)] for k in BUFFER_BANDS}
+        bb = self.buffer_bands
+        values = {k: [inputs[k][c] for c in range(3)] for k in bb}
+        split = [(f"E_dir_{p}", f"E_sun_{p}") for p in ("r", "rv", "v") if f"E_sun_{p}" in bb]
+        for whole, sun in split:  # E_dir is filtered as the rest, E_dir - E_sun
+            values[whole] = [a - b for a, b in zip(values[whole], values[sun])]
         # Per quantity and pixel, the weight is exp(-d^2 / (2 sigma^2) - f (1 - n_i . n_j)): a
         # Gaussian in world distance d (m) and, with f = (B_n / k)^2, about one in the angle
         # between the normals (1 - cos = angle^2 / 2) of standard deviation k / B_n (rad).
         inv2var = _per_array(sig_px, lambda sig: 0.5 / dr.square(dr.maximum(sig * metres_per_px, 1e-9)))
-        width = {k: s.normal_width_glossy if BUFFER_BANDS[k][0] == "glossy" else s.normal_width for k in BUFFER_BANDS}
+        width = {k: s.normal_width_glossy if bb[k][0] == "glossy" else s.normal_width for k in bb}
         falloff = {k: (angular[k] / width[k]) ** 2 if isinstance(angular[k], float) else dr.square(angular[k] / width[k])
-                   for k in BUFFER_BANDS}
+                   for k in bb}
         m = inputs["M"]
         # Real buffers are filtered over the pixels holding real samples, virtual ones over
         # those holding virtual samples, each on the surface of its own kind: a silhouette
@@ -528,7 +598,7 @@ class AxisAlignedFilter:
         # real neighbours (with the kinds kept apart by M >= 0.5 instead, the 0.1 % of
         # silhouette pixels held 16 % of the demo's squared error).
         for kind, holds, suffix in (("real", m > 0, "r"), ("virtual", m < 1, "v")):
-            names = [k for k, v in BUFFER_BANDS.items() if v[2] == kind]
+            names = [k for k, v in bb.items() if v[2] == kind]
             lanes = dr.compress(holds)
             if dr.width(lanes) == 0:
                 continue
@@ -558,7 +628,9 @@ class AxisAlignedFilter:
             values.update({k: [values[k][c] * d[c] for c in range(3)] for k, d in demodulation.items()})
             if kind == "virtual":
                 values["L_glossy"] = self.glossy_control_variate(inputs, values["L_glossy"], values["L_glossy_free"])
-        filtered = {k: mi.Vector3f(*values[k]) for k in BUFFER_BANDS}
+        for whole, sun in split:
+            values[whole] = [a + b for a, b in zip(values[whole], values[sun])]
+        filtered = {k: mi.Vector3f(*values[k]) for k in bb}
         dr.eval(filtered)
         return filtered, sig_px
 
@@ -588,17 +660,19 @@ class AxisAlignedFilter:
         environment's reflection is taken out, what is left is its occlusion and the
         reflected scene)."""
         normal = inputs[f"normal_{suffix}"]
-        models = {BUFFER_BANDS[name][0] for name in names}
+        bb = self.buffer_bands
+        models = {bb[name][0] for name in names}
         per_model = {}  # one lookup per model for the kind's buffers
-        if "direct" in models:
-            per_model["direct"] = dr.maximum(self.irradiance(normal), DEMODULATION_FLOOR * self.irradiance.max)
+        for model in models & set(self.direct):
+            d_map = self.direct[model].irradiance
+            per_model[model] = dr.maximum(d_map(normal), DEMODULATION_FLOOR * d_map.max)
         if "glossy" in models and self.glossy_maps:
             to_cam = cam - inputs[f"position_{suffix}"]
             wo = to_cam / dr.maximum(dr.norm(to_cam), 1e-9)  # 0 where the pixel has no such surface
             mirror = mi.reflect(wo, normal)
             lobes = {n: dr.maximum(glossy(mirror), DEMODULATION_FLOOR * glossy.max) for n, glossy in self.glossy_maps.items()}
             per_model["glossy"] = by_nearest_exponent(inputs["phong_exponent"], lobes, mi.Color3f(1.0))
-        return {name: per_model[BUFFER_BANDS[name][0]] for name in names if BUFFER_BANDS[name][0] in per_model}
+        return {name: per_model[bb[name][0]] for name in names if bb[name][0] in per_model}
 
     def _pass(self, values, names, scale, kernels, lanes, placement, surface, step_m, taps, axis, grid: PixelGrid):
         """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels

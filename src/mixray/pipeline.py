@@ -12,8 +12,8 @@ import numpy as np
 
 from .buffers import to_numpy_buffers
 from .composite import composite, estimate_exposure
-from .envmap import EnvSampler, GlossyMap, IrradianceMap
-from .filter import AxisAlignedFilter, DirectBand, FilterSettings, environment_power
+from .envmap import EnvSampler, GlossyMap
+from .filter import AxisAlignedFilter, FilterSettings, bright_threshold, direct_parts, environment_band
 from .realworld import RealWorldMap, Surface
 from .scene import Scene
 from . import tracer
@@ -62,15 +62,17 @@ class Renderer:
             # "fresh": independent samples from the continuous density (the paper's baseline).
             self.env = self.table if env_source == "table" else self.sampler
         with timed(self.setup_timings, "environment_band"):
-            self.direct_band = DirectBand(environment_power(scene.environment.radiance))
-            self.env_band = self.direct_band.be
-            self.irradiance = IrradianceMap(self.table)
+            radiance = scene.environment.radiance
+            self.env_band = environment_band(radiance)
+            # Split off the map's bright part (a sun) where it pays: its own buffers and band.
+            self.bright_luminance = bright_threshold(radiance)
+            self.direct = direct_parts(radiance, self.table, self.bright_luminance)
             # Per Phong exponent of the scene: the filter demodulates by G, the tracer returns
             # the lobe's unoccluded expectation from its first moment.
             self.glossy_maps = {n: GlossyMap(scene.environment, n)
                                 for n in {o.material.exponent for o in scene.objects if o.material.glossy}}
         self.filter = AxisAlignedFilter(self.realmap.shape_hw, scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3],
-                                        self.direct_band, self.irradiance, self.glossy_maps, FilterSettings())
+                                        self.direct, self.env_band, self.glossy_maps, FilterSettings())
         with timed(self.setup_timings, "virtual_scene"):
             self.virtual = VirtualScene(scene.objects)
         with timed(self.setup_timings, "exposure"):
@@ -96,7 +98,8 @@ class Renderer:
     def trace(self, settings: TraceSettings) -> dict:
         """The two-mode tracer's per-pixel buffers, as Dr.Jit arrays (what ``render`` hands
         the filter stage)."""
-        return tracer.trace(self.realmap, self.virtual, self.env, self.cam_radiance, settings, self.glossy_maps)
+        return tracer.trace(self.realmap, self.virtual, self.env, self.cam_radiance, settings, self.glossy_maps,
+                            self.bright_luminance)
 
     def render(self, seed: int | None = None, filtered: bool = True, aa: int | None = None,
                secondary: int | None = None) -> Frame:

@@ -42,6 +42,7 @@ import numpy as np
 
 from .buffers import accumulate
 from .capture import camera_rays
+from .envmap import LUMINANCE
 
 SEED_PRIMARY = 0x5EED_0001
 SEED_SECONDARY = 0x5EED_0002
@@ -208,8 +209,11 @@ def phong_specular(k_s, exponent, lobe):
     return k_s * ((exponent + 2) / (2 * np.pi) * lobe)
 
 
-def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSettings):
-    """Lines 13-41 for every secondary sample; returns per-lane contributions."""
+def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSettings,
+                    bright_luminance: float | None = None):
+    """Lines 13-41 for every secondary sample; returns per-lane contributions.
+    ``bright_luminance``: where given, the direct estimate's part from table samples of at
+    least this luminance (the sun) is also returned (``e_sun_*``)."""
     import drjit as dr
     import mitsuba as mi
 
@@ -243,7 +247,12 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
     e_sample = l_env * (dr.maximum(cos_env, 0.0) / pdf_env)
     unoccluded_r = lit & ~hit_r
     unoccluded_rv = unoccluded_r & ~dr.isfinite(hit_dist_v)
-    out = dict(
+    out = {}
+    if bright_luminance is not None:  # the same samples' part from the map's bright texels
+        bright = dr.dot(l_env, mi.Color3f(*map(float, LUMINANCE))) >= bright_luminance
+        out.update(e_sun_r=dr.select(is_real & unoccluded_r & bright, e_sample, zero),
+                   e_sun_rv=dr.select(unoccluded_rv & bright, e_sample, zero))
+    out.update(
         is_real=is_real,
         e_dir_r=dr.select(is_real & unoccluded_r, e_sample, zero),
         e_dir_rv=dr.select(unoccluded_rv, e_sample, zero),
@@ -369,11 +378,14 @@ def expected_lobe_radiance(prim, glossy_maps: dict):
     return prim["k_s"] * out
 
 
-def trace(realmap, virtual, env, cam_radiance, settings: TraceSettings, glossy_maps: dict | None = None):
+def trace(realmap, virtual, env, cam_radiance, settings: TraceSettings, glossy_maps: dict | None = None,
+          bright_luminance: float | None = None):
     """Run Algorithm 1 over the whole frame and return the per-pixel buffers, as Dr.Jit
     arrays (``buffers.to_numpy_buffers`` makes host copies). ``glossy_maps``: a
-    ``GlossyMap`` per Phong exponent of the scene's glossy materials."""
+    ``GlossyMap`` per Phong exponent of the scene's glossy materials; ``bright_luminance``:
+    the luminance from which a table sample counts as the map's bright part (``E_sun_*``
+    buffers; None: no split)."""
     prim = trace_primary(realmap, virtual, settings)
     prim["lobe_expected"] = expected_lobe_radiance(prim, glossy_maps or {})
-    lanes = trace_secondary(prim, realmap, virtual, env, cam_radiance, settings)
+    lanes = trace_secondary(prim, realmap, virtual, env, cam_radiance, settings, bright_luminance)
     return accumulate(prim, lanes, settings.aa, settings.secondary)
