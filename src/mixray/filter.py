@@ -386,6 +386,8 @@ def by_nearest_exponent(exponent, per_exponent: dict, default):
 # The demodulators D(n) and G(r) are floored at this fraction of their largest value: a map
 # that is black on one side gives ~0 there, and the demodulated noise would be unbounded.
 DEMODULATION_FLOOR = 1e-3
+# A kind whose samples more than this share of the pixels hold is filtered over all pixels.
+DENSE_ABOVE = 0.5
 
 # The tracer buffers the band and filter stage reads (besides BUFFER_BANDS' values).
 SURFACE_BUFFERS = ("M", "position", "normal", "position_r", "normal_r", "position_v", "normal_v", "phong_exponent",
@@ -602,6 +604,12 @@ class AxisAlignedFilter:
             lanes = dr.compress(holds)
             if dr.width(lanes) == 0:
                 continue
+            # Mostly holding (the real kind): every pixel is a centre, as placing the centres'
+            # results back by gathers took longer than the few extra lanes (sun scene, 6
+            # buffers: 19 ms of a 150 ms filter call).
+            dense = dr.width(lanes) > DENSE_ABOVE * dr.width(holds)
+            if dense:
+                lanes = dr.arange(mi.UInt32, dr.width(holds))
             # The neighbour's depth along its ray (m), 0 where it holds no sample of this kind
             # (it then fails the depth test), and its normal, packed in one word.
             surface = pack_surface(dr.select(holds, dr.norm(inputs[f"position_{suffix}"] - cam), 0.0),
@@ -610,8 +618,10 @@ class AxisAlignedFilter:
             taps = mi.Int32(dr.minimum(dr.ceil(s.radius_in_sigmas * sigma), s.max_radius_px))
             kernels = [(inv2var[k], falloff[k]) for k in names]
             centre = mi.Int32(lanes)
-            slot = dr.zeros(mi.UInt32, dr.width(holds))  # each holding pixel's lane in ``lanes``
-            dr.scatter(slot, dr.arange(mi.UInt32, dr.width(lanes)), lanes)
+            slot = None  # each holding pixel's lane in ``lanes``; None: the pixel's own
+            if not dense:
+                slot = dr.zeros(mi.UInt32, dr.width(holds))
+                dr.scatter(slot, dr.arange(mi.UInt32, dr.width(lanes)), lanes)
             step_m = dr.gather(mi.Float, metres_per_px, lanes)
             dr.eval(surface, taps, step_m, kernels, slot)
             demodulation = self._demodulation(inputs, names, suffix, cam)
@@ -691,10 +701,18 @@ class AxisAlignedFilter:
         extent, step = (grid.width, 1) if axis == 0 else (grid.height, grid.width)
         key_i, nrm_i = unpack_surface(dr.gather(mi.UInt32, surface, lanes))
         tolerance = s.depth_tolerance * dr.abs(key_i)
+        # Buffers of one kernel (a pair) share its weight and weight sum: fewer loop variables
+        # (each is a register in the loop; the sun scene's 6 real buffers spilled).
+        groups: dict[tuple, list[int]] = {}
+        for g, (a, f) in enumerate(kernels):
+            groups.setdefault((id(a), f if isinstance(f, float) else id(f)), []).append(g)
+        members = list(groups.values())
         kernels_i = [(dr.gather(mi.Float, a, lanes), f if isinstance(f, float) else dr.gather(mi.Float, f, lanes))
-                     for a, f in kernels]
+                     for a, f in (kernels[m[0]] for m in members)]
         words = [pack_shared_exponent(values[name], scale) for name in names]
         dr.eval(words)
+        # Loop variables: per group, 3 channel sums per member buffer, then the weight sum.
+        first = [sum(3 * len(m) + 1 for m in members[:q]) for q in range(len(members))]
 
         def cond(k, *acc):
             return k <= taps
@@ -714,24 +732,27 @@ class AxisAlignedFilter:
             d2 = lateral * lateral + dz * dz
             turn = 1.0 - cos_ij
             acc = list(acc)
-            for g, word in enumerate(words):
-                a, f = kernels_i[g]
+            for q, group in enumerate(members):
+                a, f = kernels_i[q]
                 wgt = dr.select(ok, dr.exp(-d2 * a - f * turn), 0.0)
-                for ch, x in enumerate(unpack_shared_exponent(dr.gather(mi.UInt32, word, j))):
-                    acc[4 * g + ch] = dr.fma(wgt, x, acc[4 * g + ch])
-                acc[4 * g + 3] = acc[4 * g + 3] + wgt
+                for i, g in enumerate(group):
+                    for ch, x in enumerate(unpack_shared_exponent(dr.gather(mi.UInt32, words[g], j))):
+                        acc[first[q] + 3 * i + ch] = dr.fma(wgt, x, acc[first[q] + 3 * i + ch])
+                acc[first[q] + 3 * len(group)] = acc[first[q] + 3 * len(group)] + wgt
             return (k + 1, *acc)
 
         n = dr.width(lanes)
-        out = dr.while_loop((-taps, *(dr.zeros(mi.Float, n) for _ in range(4 * len(names)))), cond, body)
+        size = first[-1] + 3 * len(members[-1]) + 1
+        out = dr.while_loop((-taps, *(dr.zeros(mi.Float, n) for _ in range(size))), cond, body)[1:]
         means = {}
-        for g, name in enumerate(names):
-            wsum = out[1 + 4 * g + 3]
-            means[name] = [dr.select(wsum > 0, out[1 + 4 * g + ch] / dr.maximum(wsum * scale, 1e-30),
-                                     dr.gather(mi.Float, values[name][ch], lanes)) for ch in range(3)]
+        for q, group in enumerate(members):
+            wsum = out[first[q] + 3 * len(group)]
+            for i, g in enumerate(group):
+                means[names[g]] = [dr.select(wsum > 0, out[first[q] + 3 * i + ch] / dr.maximum(wsum * scale, 1e-30),
+                                             dr.gather(mi.Float, values[names[g]][ch], lanes)) for ch in range(3)]
         dr.eval(means)  # the loop's one kernel
         centres, slot = placement
         result = dict(values)
-        result.update({name: [dr.select(centres, dr.gather(mi.Float, c, slot), x) for c, x in zip(means[name], values[name])]
-                       for name in names})
+        result.update({name: [dr.select(centres, c if slot is None else dr.gather(mi.Float, c, slot), x)
+                              for c, x in zip(means[name], values[name])] for name in names})
         return result
