@@ -141,17 +141,20 @@ class EnvSampler:
         weight = (env.radiance @ LUMINANCE) * sin_theta[:, None]
         # A floor keeps every texel with light reachable (coloured texels of ~0 luminance).
         weight = weight + 1e-6 * float(weight.mean()) * (env.radiance.max(axis=2) > 0)
-        self.distribution = mi.DiscreteDistribution(mi.Float(weight.ravel().astype(np.float32)))
+        self.weight = weight.ravel().astype(np.float32)
+        self.distribution = mi.DiscreteDistribution(mi.Float(self.weight))
         flat = env.radiance.reshape(-1, 3)
         self.texels = mi.Color3f(mi.Float(flat[:, 0]), mi.Float(flat[:, 1]), mi.Float(flat[:, 2]))
         dr.eval(self.texels)
 
-    def sample(self, u_texel, u_x, u_y):
-        """Draw directions: returns (dir_world, radiance L (env units), pdf per steradian)."""
+    def sample(self, u_texel, u_x, u_y, distribution=None):
+        """Draw directions: returns (dir_world, radiance L (env units), pdf per steradian).
+        ``distribution``: over the texels, by default the whole map's; a part's
+        (``part_distribution``) gives the pdf conditional on that part."""
         import drjit as dr
         import mitsuba as mi
 
-        index, _, pmf = self.distribution.sample_reuse_pmf(u_texel)
+        index, _, pmf = (distribution or self.distribution).sample_reuse_pmf(u_texel)
         row = index // self.width
         col = index - row * self.width
         u = (mi.Float(col) + u_x) / self.width
@@ -170,16 +173,44 @@ class EnvSampler:
         picks the texel by its CDF, ``rng`` the rest."""
         return self.sample(rng.next_float32() if u is None else u, rng.next_float32(), rng.next_float32())
 
-    def table(self, size: int = TABLE_SIZE, seed: int = 0) -> "EnvTable":
-        """Precompute ``size`` importance samples (stratified in the texel CDF)."""
+    def table(self, size: int = TABLE_SIZE, seed: int = 0, bright_luminance: float | None = None,
+              strata: int = 16) -> "EnvTable":
+        """Precompute ``size`` importance samples (stratified in the texel CDF).
+
+        With ``bright_luminance``, the texels of at least that luminance (the map's bright
+        part, a sun) take the first round(P_b strata) / strata of the entries, drawn from
+        their own density (P_b: their share of the sampling weight), the rest the others,
+        and each entry's pdf is that of this mixture. A pixel whose ``strata`` samples take
+        one stratum each of the entries (``tracer.interleaved_strata``) then draws the same
+        number from the bright part every time: its estimate has no noise from how many sun
+        samples the pixel happened to get (7 or 8 of 16 for quarry_01 otherwise, +-6 %)."""
         import drjit as dr
         import mitsuba as mi
 
-        rng = mi.PCG32(size, initstate=seed)
-        u_texel = (mi.Float(dr.arange(mi.UInt32, size)) + rng.next_float32()) / size
-        d, radiance, pdf = self.sample(dr.minimum(u_texel, 1 - 2**-24), rng.next_float32(), rng.next_float32())
+        if bright_luminance is None:
+            rng = mi.PCG32(size, initstate=seed)
+            u = dr.minimum((mi.Float(dr.arange(mi.UInt32, size)) + rng.next_float32()) / size, 1 - 2**-24)
+            d, radiance, pdf = self.sample(u, rng.next_float32(), rng.next_float32())
+            dr.eval(d, radiance, pdf)
+            return EnvTable(d, radiance, pdf, size, self)
+        bright = self.env.radiance.reshape(-1, 3) @ LUMINANCE >= bright_luminance
+        p_bright = float(self.weight[bright].sum() / self.weight.sum())
+        n_bright = size * min(max(round(p_bright * strata), 1), strata - 1) // strata
+        entries = []
+        for part, (mask, count) in enumerate(((bright, n_bright), (~bright, size - n_bright))):
+            rng = mi.PCG32(count, initstate=seed, initseq=part)
+            u_part = dr.minimum((mi.Float(dr.arange(mi.UInt32, count)) + rng.next_float32()) / count, 1 - 2**-24)
+            d, radiance, pdf = self.sample(u_part, rng.next_float32(), rng.next_float32(),
+                                           mi.DiscreteDistribution(mi.Float(self.weight * mask)))
+            entries.append((d, radiance, pdf * (count / size)))  # the mixture's pdf
+        def concat(a, b):  # per component: dr.concat takes flat arrays
+            return type(a)(*(dr.concat([a[i], b[i]]) for i in range(3))) if dr.depth_v(a) > 1 else dr.concat([a, b])
+
+        d, radiance, pdf = (concat(a, b) for a, b in zip(*entries))
         dr.eval(d, radiance, pdf)
-        return EnvTable(d, radiance, pdf, size, self)
+        # The mixture's pdf relative to the whole map's density, per texel (for MIS lookups).
+        scale = np.where(bright, n_bright / size / p_bright, (size - n_bright) / size / (1.0 - p_bright))
+        return EnvTable(d, radiance, pdf, size, self, mi.Float(scale.astype(np.float32)))
 
     def _texel(self, d_world):
         """Texel index and sin(theta) along world directions (nearest texel)."""
@@ -218,10 +249,17 @@ class EnvTable:
     pdf: object  # mi.Float, 1/sr
     size: int
     density: "EnvSampler"  # the continuous density the entries were drawn from
+    texel_scale: object = None  # mi.Float per texel: the entries' density over ``density``'s (split tables)
 
     def lookup(self, d_world):
         """(radiance, pdf per steradian) of the density the table approximates (for MIS)."""
-        return self.density.lookup(d_world)
+        import drjit as dr
+        import mitsuba as mi
+
+        radiance, pdf = self.density.lookup(d_world)
+        if self.texel_scale is None:
+            return radiance, pdf
+        return radiance, pdf * dr.gather(mi.Float, self.texel_scale, self.density._texel(d_world)[0])
 
     def to_numpy(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(directions N x 3, radiance N x 3, pdf N) as NumPy arrays."""

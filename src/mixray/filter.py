@@ -96,20 +96,16 @@ BUFFER_BANDS = {
 }
 # Real pairs share one kernel: the composite uses the matte E_rv / E_r, whose noise largely
 # cancels (same rays) only if one kernel filters both.
-# Where the environment is split (``bright_threshold``), the direct buffers' part from the
-# map's bright texels is filtered on its own band ("sun"), E_dir_* on the rest's.
-SUN_BANDS = {
-    "E_sun_r": ("sun", "lambda_dir_r_max", "real"),
-    "E_sun_rv": ("sun", "lambda_dir_max", "real"),
-    "E_sun_v": ("sun", "lambda_dir_max", "virtual"),
-}
-PAIRS = (("E_dir_r", "E_dir_rv"), ("E_ind_r", "E_ind_rv"), ("E_sun_r", "E_sun_rv"))
-# The split: texels within BRIGHT_FRACTION of the brightest's luminance form the bright part,
-# kept apart where they hold at least BRIGHT_MIN_SHARE of the map's power and their band is at
-# least BRIGHT_BAND_RATIO times the rest's.
+PAIRS = (("E_dir_r", "E_dir_rv"), ("E_ind_r", "E_ind_rv"))
+# Where the map has a sun (``bright_threshold``), the direct buffers' part from it (the
+# tracer's E_sun_*) is left unfiltered and E_dir_* - E_sun_* is filtered on the rest's band.
+SUN_BUFFERS = {"E_dir_r": "E_sun_r", "E_dir_rv": "E_sun_rv", "E_dir_v": "E_sun_v"}
+# A sun: the texels within BRIGHT_FRACTION of the brightest's luminance, where they hold at
+# least BRIGHT_MIN_SHARE of the map's power within at most BRIGHT_MAX_SOLID_ANGLE (sr, a cone
+# of 1 degree's radius).
 BRIGHT_FRACTION = 0.01
 BRIGHT_MIN_SHARE = 0.1
-BRIGHT_BAND_RATIO = 2.0
+BRIGHT_MAX_SOLID_ANGLE = 2 * math.pi * (1 - math.cos(math.radians(1.0)))
 
 
 @dataclass
@@ -160,51 +156,42 @@ def environment_power(radiance: np.ndarray, l_max: int = 64) -> np.ndarray:
     return power
 
 
-@dataclass
-class DirectPart:
-    """A part of the environment's direct light as the filter sees it: the band of its
-    irradiance per pixel and its unoccluded irradiance D(n), the demodulator."""
-
-    band: "DirectBand"
-    irradiance: IrradianceMap
-
-
 def bright_threshold(radiance: np.ndarray) -> float | None:
-    """The luminance (env units) from which a texel belongs to the map's bright part (a sun,
-    a window, a lamp), or None where splitting it off does not pay (see BRIGHT_*).
+    """The luminance (env units) from which a texel belongs to the map's sun, or None where
+    it has none (see BRIGHT_*).
 
-    Why split: the bright part sets the direct band near occluders (quarry_01: Be 61 for its
-    7 sun texels, 19 for the rest), while most of the noise, in a shadow all of it, is the
-    rest's; one buffer filtered with the higher band keeps that noise. Split, each is
-    filtered on its own band. The threshold sits between two texel luminances (midway), so
-    float rounding of a texel's luminance does not move it across."""
+    Why: a sun sets the direct band near occluders (quarry_01: Be 61 for its 7 texels, 19
+    for the rest), while its own estimate has next to no noise: the tracer's table gives it a
+    fixed number of each pixel's samples (``envmap.EnvSampler.table``), so an unoccluded
+    pixel's sun samples all agree, and a compact sun's penumbra is about a pixel wide
+    (2 z tan(1 degree) = 3.5 mm at z = 10 cm). The rest, in a shadow all of the light, has
+    the noise, and is filtered on its own, lower band. The threshold sits midway between two
+    texel luminances, so float rounding of a texel's luminance does not move it across."""
     from .envmap import LUMINANCE
 
+    h, w = radiance.shape[:2]
     lum = (radiance @ LUMINANCE).ravel()
     cut = BRIGHT_FRACTION * float(lum.max())
-    inside, outside = lum[lum >= cut], lum[lum < cut]
-    if outside.size == 0:
+    inside, outside = lum >= cut, lum < cut
+    if not outside.any():
         return None
-    sin_theta = np.repeat(np.sin(np.pi * (np.arange(radiance.shape[0]) + 0.5) / radiance.shape[0]), radiance.shape[1])
-    if (lum * sin_theta)[lum >= cut].sum() < BRIGHT_MIN_SHARE * (lum * sin_theta).sum():
+    sin_theta = np.repeat(np.sin(np.pi * (np.arange(h) + 0.5) / h), w)
+    solid_angle = sin_theta * (2 * np.pi / w) * (np.pi / h)  # per texel, sr
+    power = lum * solid_angle
+    if power[inside].sum() < BRIGHT_MIN_SHARE * power.sum() or solid_angle[inside].sum() > BRIGHT_MAX_SOLID_ANGLE:
         return None
-    tau = 0.5 * (float(inside.min()) + float(outside.max()))
-    bright = (radiance @ LUMINANCE >= tau)[..., None]
-    if environment_band(radiance * bright) < BRIGHT_BAND_RATIO * environment_band(radiance * ~bright):
-        return None
-    return tau
+    return 0.5 * (float(lum[inside].min()) + float(lum[outside].max()))
 
 
-def direct_parts(radiance: np.ndarray, table, tau: float | None) -> dict[str, DirectPart]:
-    """The filter's direct parts: {"direct": the whole map} or, split at luminance ``tau``,
-    {"direct": the rest, "sun": the bright part}; ``table``: the tracer's EnvTable."""
+def filtered_direct_light(radiance: np.ndarray, table, tau: float | None):
+    """(DirectBand, IrradianceMap) of the direct light the filter sees: the whole map, or,
+    where it has a sun of luminance >= ``tau``, the rest; ``table``: the tracer's EnvTable."""
     from .envmap import LUMINANCE
 
     if tau is None:
-        return {"direct": DirectPart(DirectBand(environment_power(radiance)), IrradianceMap(table))}
-    bright = (radiance @ LUMINANCE >= tau)[..., None]
-    return {"direct": DirectPart(DirectBand(environment_power(radiance * ~bright)), IrradianceMap(table, (0.0, tau))),
-            "sun": DirectPart(DirectBand(environment_power(radiance * bright)), IrradianceMap(table, (tau, np.inf)))}
+        return DirectBand(environment_power(radiance)), IrradianceMap(table)
+    rest = (radiance @ LUMINANCE < tau)[..., None]
+    return DirectBand(environment_power(radiance * rest)), IrradianceMap(table, (0.0, tau))
 
 
 def environment_band(radiance: np.ndarray, l_max: int = 64, fraction: float = 0.99) -> float:
@@ -394,11 +381,12 @@ SURFACE_BUFFERS = ("M", "position", "normal", "position_r", "normal_r", "positio
                    "L_glossy_expected")
 
 
-def filter_inputs(grid: PixelGrid, buffers: dict, lobe_bands: dict[float, float], buffer_bands: dict = BUFFER_BANDS) -> dict:
+def filter_inputs(grid: PixelGrid, buffers: dict, lobe_bands: dict[float, float]) -> dict:
     """The tracer's buffers the stage reads, as Dr.Jit arrays (numpy copies are converted,
     in one kernel), and ``brho``, Brho (rad^-1) per pixel from its Phong exponent
     (``lobe_bands``: the scene's exponents -> flatland.brho_phong; 0 where not glossy)."""
-    names = {*SURFACE_BUFFERS, *buffer_bands, *(v[1] for v in buffer_bands.values())}
+    names = {*SURFACE_BUFFERS, *BUFFER_BANDS, *(v[1] for v in BUFFER_BANDS.values()),
+             *(v for v in SUN_BUFFERS.values() if v in buffers)}
     # The tracer's 3-vectors are Point3f / Normal3f / Color3f: one type (Vector3f) for gathers.
     out = {k: grid.to_drjit(buffers[k]) if isinstance(buffers[k], np.ndarray)
            else mi.Vector3f(buffers[k]) if dr.depth_v(buffers[k]) > 1 else buffers[k] for k in names}
@@ -409,47 +397,47 @@ def filter_inputs(grid: PixelGrid, buffers: dict, lobe_bands: dict[float, float]
 
 
 def pixel_bands(grid: PixelGrid, inputs: dict, camera_pos: np.ndarray, settings: FilterSettings,
-                direct_bands: dict, env_band: float, buffer_bands: dict = BUFFER_BANDS) -> dict:
-    """Omega (rad / m, mi.Float) per pixel for every buffer of ``buffer_bands``; ``inputs``:
-    ``filter_inputs``; ``camera_pos``: world metres; ``direct_bands``: a DirectBand per direct
-    model ("direct", and "sun" where the map is split); ``env_band``: the whole map's Be
-    (the glossy model's)."""
+                direct_band: DirectBand, env_band: float) -> dict:
+    """Omega (rad / m, mi.Float) per pixel for every filtered buffer; ``inputs``:
+    ``filter_inputs``; ``camera_pos``: world metres; ``direct_band``: of the direct light
+    filtered (``filtered_direct_light``); ``env_band``: the whole map's Be (the glossy
+    lobe's)."""
     pos, brho = inputs["position"], inputs["brho"]
     kappa = curvature(grid, pos, inputs["normal"], inputs["M"] >= 0.5)
     d_cam = dr.norm(pos - mi.Vector3f(*map(float, camera_pos)))
-    slopes = occluder_slopes(grid, {d: slope_buffer(d, inputs[d]) for d in {v[1] for v in buffer_bands.values()}})
+    slopes = occluder_slopes(grid, {d: slope_buffer(d, inputs[d]) for d in {v[1] for v in BUFFER_BANDS.values()}})
     by_model = {}  # buffers of one model and slope share their band (e.g. E_dir_rv, E_dir_v)
-    for model, dist, _ in buffer_bands.values():
+    for model, dist, _ in BUFFER_BANDS.values():
         if (model, dist) in by_model:
             continue
         lam = slopes[dist]
-        if model in direct_bands:
-            omega = direct_bands[model](kappa, lam)
+        if model == "direct":
+            omega = direct_band(kappa, lam)
         elif model == "indirect":
             omega = (kappa + 2 * lam) * settings.bf
         else:
             omega = (kappa + lam) * env_band + (kappa + lam + 1.0 / dr.maximum(d_cam, 1e-3)) * brho + lam * settings.bf
         by_model[model, dist] = omega
-    bands = {name: by_model[model, dist] for name, (model, dist, _) in buffer_bands.items()}
+    bands = {name: by_model[model, dist] for name, (model, dist, _) in BUFFER_BANDS.items()}
     # Each pair takes the higher of its two bands (the narrower filter, conservative for
     # both). Measured on the eval scenes, composite RMSE 0.0066 -> 0.0064 (desk), 0.021 ->
     # 0.014 (sun) against filtering each with its own band.
-    for real_only, real_virtual in (p for p in PAIRS if p[0] in bands):
+    for real_only, real_virtual in PAIRS:
         paired = dr.maximum(bands[real_only], bands[real_virtual])
         bands[real_only], bands[real_virtual] = paired, paired
     dr.eval(bands)
     return bands
 
 
-def normal_bands(settings: FilterSettings, brho, buffer_bands: dict = BUFFER_BANDS) -> dict:
+def normal_bands(settings: FilterSettings, brho) -> dict:
     """Band (rad^-1) of each filtered quantity as a function of the normal's direction: how
     fast it changes when a neighbour's normal turns (the kappa term of the flatland bound,
     for a normal that jumps rather than bends, e.g. across depth-sensor quantisation steps).
     Indirect: Bf; glossy: Brho(n) (``brho``, per pixel); direct: 0, as it is filtered
     demodulated by D(n), which takes the normal's effect out (with the kernel of the
     cosine-filtered map's band kept, sun 0.0086 vs 0.0080)."""
-    per_model = {"direct": 0.0, "sun": 0.0, "indirect": settings.bf, "glossy": brho}
-    return {name: per_model[model] for name, (model, _, _) in buffer_bands.items()}
+    per_model = {"direct": 0.0, "indirect": settings.bf, "glossy": brho}
+    return {name: per_model[model] for name, (model, _, _) in BUFFER_BANDS.items()}
 
 
 OCTAHEDRAL_BITS = 8
@@ -543,33 +531,34 @@ class AxisAlignedFilter:
     """The bandwidth + filter stage as Dr.Jit kernels (same code on CPU and GPU): the
     tracer's buffers in (Dr.Jit arrays or numpy copies), numpy filtered buffers and AOVs out."""
 
-    def __init__(self, shape_hw, intrinsics, camera_pos, direct: dict[str, DirectPart], env_band: float,
-                 glossy_maps: dict[float, GlossyMap] | None = None, settings: FilterSettings | None = None):
-        """``shape_hw``: the image's (height, width); ``direct``: ``direct_parts``, whose
-        "sun" part, where there is one, adds the E_sun_* buffers (``SUN_BANDS``);
+    def __init__(self, shape_hw, intrinsics, camera_pos, direct_band: DirectBand, irradiance: IrradianceMap,
+                 env_band: float, glossy_maps: dict[float, GlossyMap] | None = None,
+                 settings: FilterSettings | None = None):
+        """``shape_hw``: the image's (height, width); ``direct_band``, ``irradiance``: of the
+        direct light filtered, the whole map's or, where the tracer splits a sun off
+        (E_sun_* buffers, left unfiltered), the rest's (``filtered_direct_light``);
         ``env_band``: the whole map's Be; ``glossy_maps``: a ``GlossyMap`` per Phong exponent
         of the scene's glossy materials."""
         self.shape_hw = tuple(shape_hw)
         self.intr = intrinsics
         self.camera_pos = np.asarray(camera_pos, np.float64)
-        self.direct = direct
+        self.direct_band = direct_band
+        self.irradiance = irradiance
         self.env_band = env_band
-        self.buffer_bands = {**BUFFER_BANDS, **(SUN_BANDS if "sun" in direct else {})}
         self.glossy_maps = glossy_maps or {}
         self.lobe_bands = {n: brho_phong(n) for n in self.glossy_maps}
         self.settings = settings or FilterSettings()
 
     def __call__(self, buffers: dict) -> tuple[dict, dict]:
-        """Filtered copies of the ``buffer_bands`` buffers, and the AOVs (band, sigma_px), numpy;
+        """Filtered copies of the BUFFER_BANDS buffers, and the AOVs (band, sigma_px), numpy;
         ``buffers``: the tracer's, Dr.Jit arrays or numpy copies."""
         grid = PixelGrid(*self.shape_hw)
-        inputs = filter_inputs(grid, buffers, self.lobe_bands, self.buffer_bands)
-        bands = pixel_bands(grid, inputs, self.camera_pos, self.settings, {k: p.band for k, p in self.direct.items()},
-                            self.env_band, self.buffer_bands)
-        angular = normal_bands(self.settings, inputs["brho"], self.buffer_bands)
+        inputs = filter_inputs(grid, buffers, self.lobe_bands)
+        bands = pixel_bands(grid, inputs, self.camera_pos, self.settings, self.direct_band, self.env_band)
+        angular = normal_bands(self.settings, inputs["brho"])
         filtered, sig_px = self.filter(grid, inputs, bands, angular)
-        aovs = {**_per_array({f"band_{k}": bands[k] for k in self.buffer_bands}, grid.to_numpy),
-                **_per_array({f"sigma_px_{k}": sig_px[k] for k in self.buffer_bands}, grid.to_numpy)}
+        aovs = {**_per_array({f"band_{k}": bands[k] for k in BUFFER_BANDS}, grid.to_numpy),
+                **_per_array({f"sigma_px_{k}": sig_px[k] for k in BUFFER_BANDS}, grid.to_numpy)}
         return {k: grid.to_numpy(v) for k, v in filtered.items()}, aovs
 
     def filter(self, grid: PixelGrid, inputs: dict, bands: dict, angular: dict) -> tuple[dict, dict]:
@@ -581,11 +570,11 @@ class AxisAlignedFilter:
         metres_per_px = dr.norm(inputs["position"] - cam) / (0.5 * (self.intr.fx + self.intr.fy))
         cap = s.max_radius_px / s.radius_in_sigmas
         sig_px = _per_array(bands, lambda b: dr.minimum(s.width_factor / dr.maximum(b, 1e-6) / dr.maximum(metres_per_px, 1e-6), cap))
-        bb = self.buffer_bands
+        bb = BUFFER_BANDS
         values = {k: [inputs[k][c] for c in range(3)] for k in bb}
-        split = [(f"E_dir_{p}", f"E_sun_{p}") for p in ("r", "rv", "v") if f"E_sun_{p}" in bb]
-        for whole, sun in split:  # E_dir is filtered as the rest, E_dir - E_sun
-            values[whole] = [a - b for a, b in zip(values[whole], values[sun])]
+        sun = {k: [inputs[v][c] for c in range(3)] for k, v in SUN_BUFFERS.items() if v in inputs}
+        for k, part in sun.items():  # the rest is filtered, the sun added back unfiltered
+            values[k] = [a - b for a, b in zip(values[k], part)]
         # Per quantity and pixel, the weight is exp(-d^2 / (2 sigma^2) - f (1 - n_i . n_j)): a
         # Gaussian in world distance d (m) and, with f = (B_n / k)^2, about one in the angle
         # between the normals (1 - cos = angle^2 / 2) of standard deviation k / B_n (rad).
@@ -605,8 +594,8 @@ class AxisAlignedFilter:
             if dr.width(lanes) == 0:
                 continue
             # Mostly holding (the real kind): every pixel is a centre, as placing the centres'
-            # results back by gathers took longer than the few extra lanes (sun scene, 6
-            # buffers: 19 ms of a 150 ms filter call).
+            # results back by gathers took longer than the few extra lanes (5 ms of 90 on
+            # the sun scene with 6 real buffers, then 19 ms).
             dense = dr.width(lanes) > DENSE_ABOVE * dr.width(holds)
             if dense:
                 lanes = dr.arange(mi.UInt32, dr.width(holds))
@@ -638,8 +627,8 @@ class AxisAlignedFilter:
             values.update({k: [values[k][c] * d[c] for c in range(3)] for k, d in demodulation.items()})
             if kind == "virtual":
                 values["L_glossy"] = self.glossy_control_variate(inputs, values["L_glossy"], values["L_glossy_free"])
-        for whole, sun in split:
-            values[whole] = [a + b for a, b in zip(values[whole], values[sun])]
+        for k, part in sun.items():
+            values[k] = [a + b for a, b in zip(values[k], part)]
         filtered = {k: mi.Vector3f(*values[k]) for k in bb}
         dr.eval(filtered)
         return filtered, sig_px
@@ -670,12 +659,11 @@ class AxisAlignedFilter:
         environment's reflection is taken out, what is left is its occlusion and the
         reflected scene)."""
         normal = inputs[f"normal_{suffix}"]
-        bb = self.buffer_bands
+        bb = BUFFER_BANDS
         models = {bb[name][0] for name in names}
         per_model = {}  # one lookup per model for the kind's buffers
-        for model in models & set(self.direct):
-            d_map = self.direct[model].irradiance
-            per_model[model] = dr.maximum(d_map(normal), DEMODULATION_FLOOR * d_map.max)
+        if "direct" in models:
+            per_model["direct"] = dr.maximum(self.irradiance(normal), DEMODULATION_FLOOR * self.irradiance.max)
         if "glossy" in models and self.glossy_maps:
             to_cam = cam - inputs[f"position_{suffix}"]
             wo = to_cam / dr.maximum(dr.norm(to_cam), 1e-9)  # 0 where the pixel has no such surface
@@ -702,7 +690,7 @@ class AxisAlignedFilter:
         key_i, nrm_i = unpack_surface(dr.gather(mi.UInt32, surface, lanes))
         tolerance = s.depth_tolerance * dr.abs(key_i)
         # Buffers of one kernel (a pair) share its weight and weight sum: fewer loop variables
-        # (each is a register in the loop; the sun scene's 6 real buffers spilled).
+        # (each is a register in the loop).
         groups: dict[tuple, list[int]] = {}
         for g, (a, f) in enumerate(kernels):
             groups.setdefault((id(a), f if isinstance(f, float) else id(f)), []).append(g)

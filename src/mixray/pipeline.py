@@ -13,7 +13,7 @@ import numpy as np
 from .buffers import to_numpy_buffers
 from .composite import composite, estimate_exposure
 from .envmap import EnvSampler, GlossyMap
-from .filter import AxisAlignedFilter, FilterSettings, bright_threshold, direct_parts, environment_band
+from .filter import AxisAlignedFilter, FilterSettings, bright_threshold, environment_band, filtered_direct_light
 from .realworld import RealWorldMap, Surface
 from .scene import Scene
 from . import tracer
@@ -58,21 +58,24 @@ class Renderer:
             self.realmap = RealWorldMap(scene.capture, scene.march, surface)
         with timed(self.setup_timings, "environment_table"):
             self.sampler = EnvSampler(scene.environment)
-            self.table = self.sampler.table(seed=scene.trace.seed)
+            # A sun is split off (filter.bright_threshold): its own strata of the table, its
+            # own buffers (E_sun_*), left unfiltered.
+            self.bright_luminance = bright_threshold(scene.environment.radiance)
+            self.table = self.sampler.table(seed=scene.trace.seed, bright_luminance=self.bright_luminance,
+                                            strata=scene.trace.aa * scene.trace.secondary)
             # "fresh": independent samples from the continuous density (the paper's baseline).
             self.env = self.table if env_source == "table" else self.sampler
         with timed(self.setup_timings, "environment_band"):
             radiance = scene.environment.radiance
             self.env_band = environment_band(radiance)
-            # Split off the map's bright part (a sun) where it pays: its own buffers and band.
-            self.bright_luminance = bright_threshold(radiance)
-            self.direct = direct_parts(radiance, self.table, self.bright_luminance)
+            self.direct_band, self.irradiance = filtered_direct_light(radiance, self.table, self.bright_luminance)
             # Per Phong exponent of the scene: the filter demodulates by G, the tracer returns
             # the lobe's unoccluded expectation from its first moment.
             self.glossy_maps = {n: GlossyMap(scene.environment, n)
                                 for n in {o.material.exponent for o in scene.objects if o.material.glossy}}
         self.filter = AxisAlignedFilter(self.realmap.shape_hw, scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3],
-                                        self.direct, self.env_band, self.glossy_maps, FilterSettings())
+                                        self.direct_band, self.irradiance, self.env_band, self.glossy_maps,
+                                        FilterSettings())
         with timed(self.setup_timings, "virtual_scene"):
             self.virtual = VirtualScene(scene.objects)
         with timed(self.setup_timings, "exposure"):
