@@ -16,7 +16,9 @@ radiance units after multiplying by ``scale``.
 Sampling (paper Sec. 5.2, supplementary Sec. 1.1): a piecewise-constant density over the
 lat-long texels proportional to luminance * sin(theta), so that it is a density over solid
 angle; a table of 4096 samples is drawn from it once per map (stratified over the inverse
-CDF) and the renderer picks table entries uniformly at random.
+CDF) and the renderer picks table entries uniformly at random. Where the map has a sun
+(``filter.bright_threshold``), the table is a mixture that gives the sun whole strata of a
+pixel's samples (``EnvSampler.table``).
 """
 
 from __future__ import annotations

@@ -6,6 +6,19 @@ of its two bands, so that the matte E_rv / E_r keeps the correlation of its shar
 (filtering the virtual objects' effect dE = E_r - E_rv on its own band instead measured
 the same: sun 0.0103 vs 0.0102, desk 0.0057 vs 0.0057, glossy 0.0062 vs 0.0061).
 
+A sun is kept apart. Where the map has one (``bright_threshold``: the texels within 1 % of
+the brightest's luminance, holding >= 10 % of its power within a cone of 1 degree), the
+tracer's table gives it whole strata of each pixel's samples (``envmap.EnvSampler.table``)
+and returns its part of the direct estimates apart (E_sun_*). That part is left unfiltered
+and E_dir - E_sun is filtered on the rest's band and demodulator: with whole strata an
+unoccluded pixel's sun samples all agree, and a compact sun's penumbra is about a pixel,
+while its Be (61 for quarry_01's 7 texels, at the l_max = 64 cap) set the direct band, so
+the rest's noise was kept in every shadow. Sun scene, composite RMSE over 3 seeds: one
+buffer 0.00723; the sun on its own band 0.00648 (band x3: 0.00619); with whole strata
+0.00652, band x3 / x5 / x15 / x100 0.00609 / 0.00599 / 0.00591 / 0.00590; unfiltered 0.00590
+(0.00580 against a reference rendered with the new table). The rest's band x0.5 / x2 measured
+0.00581 / 0.00608.
+
 Per pixel and per quantity, the band along the surface (radians per metre) follows from
 the flatland analysis (docs/fourier.md), with
 * kappa: the curvature of the visible surface from the normal buffer (rad / m);

@@ -8,6 +8,8 @@ primary (anti-aliasing) sample for lines 3-12, one lane per secondary sample for
 
 Estimators (E = irradiance, env radiance units; a white furnace of radiance L gives pi L):
 * direct, per secondary sample: L_env cos(theta) / pdf for a table sample (lines 15-25);
+  where the map has a sun, the part of it from the sun's table entries is also returned
+  (``e_sun_*``), which the filter leaves unfiltered;
 * indirect: L_ind cos(theta) / pdf for the BRDF-sampled direction. Diffuse surfaces use a
   cosine hemisphere (the weight is pi, as Algorithm 1's ``E += L_ind`` implies up to that
   constant); glossy virtual surfaces use a one-sample mixture, a quarter cosine, three
