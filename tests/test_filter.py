@@ -10,7 +10,7 @@ import pytest
 from mixray import Renderer
 from mixray.capture import Intrinsics
 from mixray.envmap import constant_environment
-from mixray.filter import BUFFER_BANDS, PixelGrid, curvature, environment_band
+from mixray.filter import AOV_BUFFERS, BUFFER_BANDS, PixelGrid, curvature, environment_band
 from mixray.scene import Scene
 from mixray.synthetic import plane_capture
 from mixray.tracer import TraceSettings
@@ -41,7 +41,7 @@ def test_constant_buffer_is_unchanged(plane_frame):
         # Neighbours are read as shared-exponent colours: a grey one within 2^-9 relative
         # (half a step of its largest channel), plus fp32 sums.
         assert np.allclose(out[k], 0.37, rtol=2.0**-9 + 1e-6, atol=0), k
-    assert set(aovs) == {f"band_{k}" for k in BUFFER_BANDS} | {f"sigma_px_{k}" for k in BUFFER_BANDS}
+    assert set(aovs) == {f"band_{k}" for k in AOV_BUFFERS} | {f"sigma_px_{k}" for k in AOV_BUFFERS}
 
 
 def test_smooth_region_mean_is_kept_and_noise_falls(plane_frame):
@@ -71,7 +71,8 @@ def test_nothing_leaks_across_the_real_virtual_boundary(plane_frame):
         inside = ~virtual if kind == "real" else virtual
         b[k] = np.repeat(np.where(inside, want[k], 100.0).astype(np.float32)[..., None], 3, axis=2)
     out, _ = run_filter(r, b)
-    for k, (_, _, kind) in BUFFER_BANDS.items():
+    for k in AOV_BUFFERS:
+        kind = BUFFER_BANDS[k][2]
         inside = ~virtual if kind == "real" else virtual
         # Shared-exponent neighbours (2^-9 relative for grey); one leaking 100 would add far more.
         assert np.allclose(out[k][inside], want[k], rtol=2.0**-9 + 1e-6, atol=0), k
@@ -84,7 +85,7 @@ def test_the_filter_reads_the_tracers_buffers_where_they_are(plane_frame):
     device = r.trace(r.trace_settings(seed=1))
     on_device, aovs_device = run_filter(r, device)
     from_host, aovs_host = run_filter(r, f.buffers)
-    for k in BUFFER_BANDS:
+    for k in AOV_BUFFERS:
         assert np.array_equal(on_device[k], from_host[k]), k
     assert all(np.array_equal(aovs_device[k], aovs_host[k]) for k in aovs_host)
 

@@ -107,6 +107,9 @@ BUFFER_BANDS = {
     # control variate (``AxisAlignedFilter.glossy_control_variate``).
     "L_glossy_free": ("glossy", "dist_dir_min", "virtual"),
 }
+# What the stage hands on: every filtered buffer but L_glossy_free, the control variate it
+# consumes (its band and sigma are L_glossy's).
+AOV_BUFFERS = tuple(k for k in BUFFER_BANDS if k != "L_glossy_free")
 # Real pairs share one kernel: the composite uses the matte E_rv / E_r, whose noise largely
 # cancels (same rays) only if one kernel filters both.
 PAIRS = (("E_dir_r", "E_dir_rv"), ("E_ind_r", "E_ind_rv"))
@@ -563,16 +566,17 @@ class AxisAlignedFilter:
         self.settings = settings or FilterSettings()
 
     def __call__(self, buffers: dict) -> tuple[dict, dict]:
-        """Filtered copies of the BUFFER_BANDS buffers, and the AOVs (band, sigma_px), numpy;
-        ``buffers``: the tracer's, Dr.Jit arrays or numpy copies."""
+        """Filtered copies of the AOV_BUFFERS buffers (L_glossy's control variate is used up
+        inside), and their AOVs (band, sigma_px), numpy; ``buffers``: the tracer's, Dr.Jit
+        arrays or numpy copies."""
         grid = PixelGrid(*self.shape_hw)
         inputs = filter_inputs(grid, buffers, self.lobe_bands)
         bands = pixel_bands(grid, inputs, self.camera_pos, self.settings, self.direct_band, self.env_band)
         angular = normal_bands(self.settings, inputs["brho"])
         filtered, sig_px = self.filter(grid, inputs, bands, angular)
-        aovs = {**_per_array({f"band_{k}": bands[k] for k in BUFFER_BANDS}, grid.to_numpy),
-                **_per_array({f"sigma_px_{k}": sig_px[k] for k in BUFFER_BANDS}, grid.to_numpy)}
-        return {k: grid.to_numpy(v) for k, v in filtered.items()}, aovs
+        aovs = {**_per_array({f"band_{k}": bands[k] for k in AOV_BUFFERS}, grid.to_numpy),
+                **_per_array({f"sigma_px_{k}": sig_px[k] for k in AOV_BUFFERS}, grid.to_numpy)}
+        return {k: grid.to_numpy(v) for k, v in filtered.items() if k in AOV_BUFFERS}, aovs
 
     def filter(self, grid: PixelGrid, inputs: dict, bands: dict, angular: dict) -> tuple[dict, dict]:
         """The separable passes over ``inputs`` (``filter_inputs``) with per-pixel ``bands``
