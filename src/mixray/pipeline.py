@@ -59,8 +59,9 @@ class Renderer:
         with timed(self.setup_timings, "environment_table"):
             self.sampler = EnvSampler(scene.environment)
             # A sun is split off (filter.bright_threshold): its own strata of the table, its
-            # own buffers (E_sun_*), left unfiltered.
-            self.bright_luminance = bright_threshold(scene.environment.radiance)
+            # own buffers (E_sun_*), left unfiltered; not with fresh samples, whose count of
+            # sun samples per pixel varies.
+            self.bright_luminance = bright_threshold(scene.environment.radiance) if env_source == "table" else None
             self.table = self.sampler.table(seed=scene.trace.seed, bright_luminance=self.bright_luminance,
                                             strata=scene.trace.aa * scene.trace.secondary)
             # "fresh": independent samples from the continuous density (the paper's baseline).
