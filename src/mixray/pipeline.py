@@ -127,7 +127,8 @@ class Renderer:
             settings={"aa": settings.aa, "secondary": settings.secondary, "seed": settings.seed,
                       "filtered": filtered, "exposure": float(self.exposure),
                       "exposure_source": "auto" if self.scene.capture.exposure is None else "scene",
-                      "environment_band": self.env_band, "filter": vars(self.filter.settings),
+                      "environment_band": self.env_band, "sun_luminance": self.bright_luminance,
+                      "filter": vars(self.filter.settings),
                       "march": vars(self.scene.march)},
         )
 
