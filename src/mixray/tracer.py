@@ -20,10 +20,8 @@ Estimators (E = irradiance, env radiance units; a white furnace of radiance L gi
   0.0058); lobe shares 0.5 / 0.75 / 0.9 measured 0.00592 / 0.00573 / 0.00581 (0.5 / 0.75
   with L_glossy filtered demodulated: 0.00519 / 0.00495). Escaped indirect rays add nothing
   (environment light is counted in direct).
-* a virtual indirect hit is shaded diffusely by two secondary shadow rays towards table
-  samples, one from each half of the table (Algorithm 1 has one; the second costs 1.5-3 %
-  of the trace and takes the sun scene's RMSE 0.00580 -> 0.00566), tested against virtual
-  and real geometry; a real (screen-space) hit takes its
+* a virtual indirect hit is shaded diffusely by one secondary shadow ray towards a table
+  sample, tested against virtual and real geometry; a real (screen-space) hit takes its
   radiance from the camera image, L_cam / exposure.
 * glossy radiance reaches the environment by both strategies, the table sample and the
   BRDF sample that escapes, combined by MIS (``glossy_radiance``); the same estimate with
@@ -238,11 +236,7 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
     d_env, l_env, pdf_env = env.draw(rng, u_env)  # line 15-16: get_importance_sample, L_env
     lobe_prob = dr.select(p["glossy"], settings.lobe_probability, 0.0) if glossy_scene else None
     wi, pdf_i, cos_i = sample_brdf(wo, n, p.get("exponent"), lobe_prob, u1, u2, rng)  # line 27
-    # A virtual indirect hit (line 28) is shaded with one table sample from each half of the
-    # table: stratified, and where the map has a sun (the first half of a split table) with
-    # one sample of it and one of the rest (sun scene 0.00580 -> 0.00566 RMSE, desk 0.00493
-    # -> 0.00488, glossy 0.00451 -> 0.00448; trace time +1.5-3 %).
-    env_secondary = [env.draw(rng, (half + rng.next_float32()) * 0.5) for half in (0.0, 1.0)]
+    env_secondary = env.draw(rng)  # shades a virtual indirect hit (line 28)
     # Materialise what every ray cast below reads, so that no cast recomputes it.
     dr.eval(p, origin, d_env, l_env, pdf_env, wi, pdf_i, cos_i, env_secondary)
 
@@ -328,9 +322,8 @@ def occluder_slope(cos_theta, hit_dist, active):
     return dr.select(active & dr.isfinite(hit_dist), cos_theta * cos_theta / dr.maximum(hit_dist, 1e-3), 0.0)
 
 
-def trace_optix_iray(ray, active, realmap, virtual, env_samples):
-    """Virtual indirect hit: distance (+inf if none) and outgoing radiance (env units),
-    shaded by ``env_samples`` (``shade_virtual_hit``).
+def trace_optix_iray(ray, active, realmap, virtual, env_sample):
+    """Virtual indirect hit: distance (+inf if none) and outgoing radiance (env units).
 
     Only a few per cent of indirect rays hit a virtual object, so their shading runs as a
     compacted wavefront over the hit lanes alone, then is scattered back.
@@ -343,15 +336,15 @@ def trace_optix_iray(ray, active, realmap, virtual, env_samples):
     radiance = dr.zeros(mi.Color3f, dr.width(hit_dist))
     if dr.width(lanes) > 0:
         sub_ray = dr.gather(mi.Ray3f, ray, lanes)
-        sub_env = [tuple(dr.gather(type(x), x, lanes) for x in sample) for sample in env_samples]
+        sub_env = tuple(dr.gather(type(x), x, lanes) for x in env_sample)
         dr.scatter(radiance, shade_virtual_hit(sub_ray, realmap, virtual, sub_env), lanes)
     return hit_dist, radiance
 
 
-def shade_virtual_hit(ray, realmap, virtual, env_samples):
+def shade_virtual_hit(ray, realmap, virtual, env_sample):
     """Radiance leaving the virtual hit of ``ray`` towards its origin: diffuse k_d / pi times
-    the mean over ``env_samples`` = [(direction, L_env, pdf)], table samples (one per
-    stratum), of a secondary shadow ray each, tested against virtual and real occluders."""
+    one secondary shadow ray to ``env_sample`` = (direction, L_env, pdf), a table sample,
+    tested against virtual and real occluders."""
     import drjit as dr
     import mitsuba as mi
 
@@ -360,16 +353,14 @@ def shade_virtual_hit(ray, realmap, virtual, env_samples):
     n = si.sh_frame.n
     n = dr.select(dr.dot(n, ray.d) > 0, -n, n)
     k_d, _, _, _ = virtual.material(si, hit)
+    d_env, l_env, pdf_env = env_sample
+    cos_env = dr.dot(n, d_env)
+    lit = hit & (cos_env > 0)
     origin = _offset(si.p, n, si.t)
-    irradiance = mi.Color3f(0.0)
-    for d_env, l_env, pdf_env in env_samples:
-        cos_env = dr.dot(n, d_env)
-        lit = hit & (cos_env > 0)
-        blocked_v = dr.isfinite(virtual.hit_distance(mi.Ray3f(origin, d_env), lit))
-        blocked_r, _, _ = realmap.march(origin, d_env, lit & ~blocked_v)
-        visible = lit & ~blocked_v & ~blocked_r
-        irradiance += dr.select(visible, l_env * (cos_env / pdf_env), mi.Color3f(0.0))
-    return k_d * irradiance / (np.pi * len(env_samples))
+    blocked_v = dr.isfinite(virtual.hit_distance(mi.Ray3f(origin, d_env), lit))
+    blocked_r, _, _ = realmap.march(origin, d_env, lit & ~blocked_v)
+    visible = lit & ~blocked_v & ~blocked_r
+    return dr.select(visible, k_d * l_env * (cos_env / (np.pi * pdf_env)), mi.Color3f(0.0))
 
 
 def expected_lobe_radiance(prim, glossy_maps: dict):
