@@ -151,8 +151,8 @@ class EnvSampler:
 
     def sample(self, u_texel, u_x, u_y, distribution=None):
         """Draw directions: returns (dir_world, radiance L (env units), pdf per steradian).
-        ``distribution``: over the texels, by default the whole map's; a part's
-        (``part_distribution``) gives the pdf conditional on that part."""
+        ``distribution``: over the texels, by default the whole map's; one over a part's
+        texels (the weights masked to it) gives the pdf conditional on that part."""
         import drjit as dr
         import mitsuba as mi
 
@@ -205,10 +205,7 @@ class EnvSampler:
             d, radiance, pdf = self.sample(u_part, rng.next_float32(), rng.next_float32(),
                                            mi.DiscreteDistribution(mi.Float(self.weight * mask)))
             entries.append((d, radiance, pdf * (count / size)))  # the mixture's pdf
-        def concat(a, b):  # per component: dr.concat takes flat arrays
-            return type(a)(*(dr.concat([a[i], b[i]]) for i in range(3))) if dr.depth_v(a) > 1 else dr.concat([a, b])
-
-        d, radiance, pdf = (concat(a, b) for a, b in zip(*entries))
+        d, radiance, pdf = (_concat(a, b) for a, b in zip(*entries))
         dr.eval(d, radiance, pdf)
         # The mixture's pdf relative to the whole map's density, per texel (for MIS lookups).
         scale = np.where(bright, n_bright / size / p_bright, (size - n_bright) / size / (1.0 - p_bright))
@@ -240,6 +237,13 @@ class EnvSampler:
         index, sin_theta = self._texel(d_world)
         pmf = self.distribution.eval_pmf_normalized(index)
         return dr.gather(mi.Color3f, self.texels, index), pmf * (self.width * self.height) / (2.0 * np.pi * np.pi * sin_theta)
+
+
+def _concat(a, b):
+    """Dr.Jit arrays a then b; 3-vectors per component (dr.concat takes flat arrays)."""
+    import drjit as dr
+
+    return type(a)(*(dr.concat([a[i], b[i]]) for i in range(3))) if dr.depth_v(a) > 1 else dr.concat([a, b])
 
 
 @dataclass

@@ -199,13 +199,14 @@ def bright_threshold(radiance: np.ndarray) -> float | None:
     return 0.5 * (float(lum[inside].min()) + float(lum[outside].max()))
 
 
-def filtered_direct_light(radiance: np.ndarray, table, tau: float | None):
-    """(DirectBand, IrradianceMap) of the direct light the filter sees: the whole map, or,
-    where it has a sun of luminance >= ``tau``, the rest; ``table``: the tracer's EnvTable."""
+def filtered_direct_light(radiance: np.ndarray, power: np.ndarray, table, tau: float | None):
+    """(DirectBand, IrradianceMap) of the direct light the filter sees: the whole map
+    (``power``: its ``environment_power``), or, where it has a sun of luminance >= ``tau``,
+    the rest; ``table``: the tracer's EnvTable."""
     from .envmap import LUMINANCE
 
     if tau is None:
-        return DirectBand(environment_power(radiance)), IrradianceMap(table)
+        return DirectBand(power), IrradianceMap(table)
     rest = (radiance @ LUMINANCE < tau)[..., None]
     return DirectBand(environment_power(radiance * rest)), IrradianceMap(table, (0.0, tau))
 
@@ -587,8 +588,7 @@ class AxisAlignedFilter:
         metres_per_px = dr.norm(inputs["position"] - cam) / (0.5 * (self.intr.fx + self.intr.fy))
         cap = s.max_radius_px / s.radius_in_sigmas
         sig_px = _per_array(bands, lambda b: dr.minimum(s.width_factor / dr.maximum(b, 1e-6) / dr.maximum(metres_per_px, 1e-6), cap))
-        bb = BUFFER_BANDS
-        values = {k: [inputs[k][c] for c in range(3)] for k in bb}
+        values = {k: [inputs[k][c] for c in range(3)] for k in BUFFER_BANDS}
         sun = {k: [inputs[v][c] for c in range(3)] for k, v in SUN_BUFFERS.items() if v in inputs}
         for k, part in sun.items():  # the rest is filtered, the sun added back unfiltered
             values[k] = [a - b for a, b in zip(values[k], part)]
@@ -596,9 +596,9 @@ class AxisAlignedFilter:
         # Gaussian in world distance d (m) and, with f = (B_n / k)^2, about one in the angle
         # between the normals (1 - cos = angle^2 / 2) of standard deviation k / B_n (rad).
         inv2var = _per_array(sig_px, lambda sig: 0.5 / dr.square(dr.maximum(sig * metres_per_px, 1e-9)))
-        width = {k: s.normal_width_glossy if bb[k][0] == "glossy" else s.normal_width for k in bb}
+        width = {k: s.normal_width_glossy if BUFFER_BANDS[k][0] == "glossy" else s.normal_width for k in BUFFER_BANDS}
         falloff = {k: (angular[k] / width[k]) ** 2 if isinstance(angular[k], float) else dr.square(angular[k] / width[k])
-                   for k in bb}
+                   for k in BUFFER_BANDS}
         m = inputs["M"]
         # Real buffers are filtered over the pixels holding real samples, virtual ones over
         # those holding virtual samples, each on the surface of its own kind: a silhouette
@@ -606,13 +606,13 @@ class AxisAlignedFilter:
         # real neighbours (with the kinds kept apart by M >= 0.5 instead, the 0.1 % of
         # silhouette pixels held 16 % of the demo's squared error).
         for kind, holds, suffix in (("real", m > 0, "r"), ("virtual", m < 1, "v")):
-            names = [k for k, v in bb.items() if v[2] == kind]
+            names = [k for k, v in BUFFER_BANDS.items() if v[2] == kind]
             lanes = dr.compress(holds)
             if dr.width(lanes) == 0:
                 continue
             # Mostly holding (the real kind): every pixel is a centre, as placing the centres'
-            # results back by gathers took longer than the few extra lanes (5 ms of 90 on
-            # the sun scene with 6 real buffers, then 19 ms).
+            # results back (12 gathers a pixel, 2.6 ms of a 60-70 ms call) took longer than
+            # the few extra lanes.
             dense = dr.width(lanes) > DENSE_ABOVE * dr.width(holds)
             if dense:
                 lanes = dr.arange(mi.UInt32, dr.width(holds))
@@ -646,7 +646,7 @@ class AxisAlignedFilter:
                 values["L_glossy"] = self.glossy_control_variate(inputs, values["L_glossy"], values["L_glossy_free"])
         for k, part in sun.items():
             values[k] = [a + b for a, b in zip(values[k], part)]
-        filtered = {k: mi.Vector3f(*values[k]) for k in bb}
+        filtered = {k: mi.Vector3f(*values[k]) for k in BUFFER_BANDS}
         dr.eval(filtered)
         return filtered, sig_px
 
@@ -676,8 +676,7 @@ class AxisAlignedFilter:
         environment's reflection is taken out, what is left is its occlusion and the
         reflected scene)."""
         normal = inputs[f"normal_{suffix}"]
-        bb = BUFFER_BANDS
-        models = {bb[name][0] for name in names}
+        models = {BUFFER_BANDS[name][0] for name in names}
         per_model = {}  # one lookup per model for the kind's buffers
         if "direct" in models:
             per_model["direct"] = dr.maximum(self.irradiance(normal), DEMODULATION_FLOOR * self.irradiance.max)
@@ -687,7 +686,7 @@ class AxisAlignedFilter:
             mirror = mi.reflect(wo, normal)
             lobes = {n: dr.maximum(glossy(mirror), DEMODULATION_FLOOR * glossy.max) for n, glossy in self.glossy_maps.items()}
             per_model["glossy"] = by_nearest_exponent(inputs["phong_exponent"], lobes, mi.Color3f(1.0))
-        return {name: per_model[bb[name][0]] for name in names if bb[name][0] in per_model}
+        return {name: per_model[BUFFER_BANDS[name][0]] for name in names if BUFFER_BANDS[name][0] in per_model}
 
     def _pass(self, values, names, scale, kernels, lanes, placement, surface, step_m, taps, axis, grid: PixelGrid):
         """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels

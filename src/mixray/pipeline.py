@@ -13,7 +13,7 @@ import numpy as np
 from .buffers import to_numpy_buffers
 from .composite import composite, estimate_exposure
 from .envmap import EnvSampler, GlossyMap
-from .filter import AxisAlignedFilter, FilterSettings, bright_threshold, environment_band, filtered_direct_light
+from .filter import AxisAlignedFilter, FilterSettings, bright_threshold, environment_power, filtered_direct_light, power_band
 from .realworld import RealWorldMap, Surface
 from .scene import Scene
 from . import tracer
@@ -68,8 +68,9 @@ class Renderer:
             self.env = self.table if env_source == "table" else self.sampler
         with timed(self.setup_timings, "environment_band"):
             radiance = scene.environment.radiance
-            self.env_band = environment_band(radiance)
-            self.direct_band, self.irradiance = filtered_direct_light(radiance, self.table, self.bright_luminance)
+            power = environment_power(radiance)
+            self.env_band = power_band(power)
+            self.direct_band, self.irradiance = filtered_direct_light(radiance, power, self.table, self.bright_luminance)
             # Per Phong exponent of the scene: the filter demodulates by G, the tracer returns
             # the lobe's unoccluded expectation from its first moment.
             self.glossy_maps = {n: GlossyMap(scene.environment, n)
