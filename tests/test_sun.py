@@ -68,15 +68,10 @@ def test_split_table_gives_the_sun_whole_strata_and_stays_unbiased():
     assert dr.width(pdf_lookup) == table.size
 
 
-@pytest.fixture(scope="module")
-def sunny_floor():
-    from mixray.capture import Intrinsics
-    from mixray.synthetic import plane_capture
-
-    from conftest import pitched_pose
-
-    intr = Intrinsics(40.0, 40.0, 24.0, 18.0)
-    capture = plane_capture([0, 1.0, 0], [0, -1, 0], intr, 48, 36, cam_to_world=pitched_pose(50))
+@pytest.fixture
+def sunny_floor(floor_scene_parts):
+    """conftest's real floor under the sun map, one unfiltered 16-spp frame."""
+    capture, _ = floor_scene_parts
     r = Renderer(Scene(capture, sun_environment(), [], TraceSettings(aa=4, secondary=4)))
     return r, r.render(seed=3, filtered=False)
 

@@ -34,6 +34,11 @@ TABLE_SIZE = 4096
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)  # Rec. 709
 
 
+def bright_texels(radiance: np.ndarray, bright_luminance: float) -> np.ndarray:
+    """H x W mask of a map's bright part (a sun): texels of at least ``bright_luminance``."""
+    return radiance @ LUMINANCE >= bright_luminance
+
+
 def euler_xyz_matrix(degrees) -> np.ndarray:
     """3x3 rotation for XYZ Euler angles in degrees (x first, then y, then z; fixed axes)."""
     ax, ay, az = np.radians(np.asarray(degrees, dtype=np.float64))
@@ -190,26 +195,30 @@ class EnvSampler:
         import mitsuba as mi
 
         if bright_luminance is None:
-            rng = mi.PCG32(size, initstate=seed)
-            u = dr.minimum((mi.Float(dr.arange(mi.UInt32, size)) + rng.next_float32()) / size, 1 - 2**-24)
-            d, radiance, pdf = self.sample(u, rng.next_float32(), rng.next_float32())
+            d, radiance, pdf = self._stratified(size, mi.PCG32(size, initstate=seed))
             dr.eval(d, radiance, pdf)
             return EnvTable(d, radiance, pdf, size, self)
-        bright = self.env.radiance.reshape(-1, 3) @ LUMINANCE >= bright_luminance
+        bright = bright_texels(self.env.radiance, bright_luminance).ravel()
         p_bright = float(self.weight[bright].sum() / self.weight.sum())
         n_bright = size * min(max(round(p_bright * strata), 1), strata - 1) // strata
         entries = []
         for part, (mask, count) in enumerate(((bright, n_bright), (~bright, size - n_bright))):
-            rng = mi.PCG32(count, initstate=seed, initseq=part)
-            u_part = dr.minimum((mi.Float(dr.arange(mi.UInt32, count)) + rng.next_float32()) / count, 1 - 2**-24)
-            d, radiance, pdf = self.sample(u_part, rng.next_float32(), rng.next_float32(),
-                                           mi.DiscreteDistribution(mi.Float(self.weight * mask)))
+            d, radiance, pdf = self._stratified(count, mi.PCG32(count, initstate=seed, initseq=part),
+                                                mi.DiscreteDistribution(mi.Float(self.weight * mask)))
             entries.append((d, radiance, pdf * (count / size)))  # the mixture's pdf
         d, radiance, pdf = (_concat(a, b) for a, b in zip(*entries))
         dr.eval(d, radiance, pdf)
         # The mixture's pdf relative to the whole map's density, per texel (for MIS lookups).
         scale = np.where(bright, n_bright / size / p_bright, (size - n_bright) / size / (1.0 - p_bright))
         return EnvTable(d, radiance, pdf, size, self, mi.Float(scale.astype(np.float32)))
+
+    def _stratified(self, count: int, rng, distribution=None):
+        """``count`` samples, one per stratum of ``distribution``'s CDF; ``rng``: ``count`` lanes."""
+        import drjit as dr
+        import mitsuba as mi
+
+        u = dr.minimum((mi.Float(dr.arange(mi.UInt32, count)) + rng.next_float32()) / count, 1 - 2**-24)
+        return self.sample(u, rng.next_float32(), rng.next_float32(), distribution)
 
     def _texel(self, d_world):
         """Texel index and sin(theta) along world directions (nearest texel)."""
@@ -338,13 +347,12 @@ class IrradianceMap(DirectionGrid):
     holds the table's mean of L cos / pdf. The 5.6-degree spacing is far below the clamped
     cosine's smoothness."""
 
-    def __init__(self, table: EnvTable, luminance_range=(0.0, np.inf)):
-        """``luminance_range``: [low, high) of the entries' luminance counted (the tracer's
-        split of the direct estimate into the map's bright part and the rest)."""
+    def __init__(self, table: EnvTable, below_luminance: float = np.inf):
+        """``below_luminance``: only the entries of lower luminance count (the rest of a map
+        whose sun the tracer returns apart)."""
         super().__init__(32)
         dirs, radiance, pdf = table.to_numpy()
-        lum = radiance @ LUMINANCE
-        counted = ((lum >= luminance_range[0]) & (lum < luminance_range[1]))[:, None]
+        counted = (radiance @ LUMINANCE < below_luminance)[:, None]
         self.set_values(np.maximum(self.directions() @ dirs.T, 0.0) @ (radiance * counted / pdf[:, None]) / table.size)
 
 

@@ -203,12 +203,12 @@ def filtered_direct_light(radiance: np.ndarray, power: np.ndarray, table, tau: f
     """(DirectBand, IrradianceMap) of the direct light the filter sees: the whole map
     (``power``: its ``environment_power``), or, where it has a sun of luminance >= ``tau``,
     the rest; ``table``: the tracer's EnvTable."""
-    from .envmap import LUMINANCE
+    from .envmap import bright_texels
 
     if tau is None:
         return DirectBand(power), IrradianceMap(table)
-    rest = (radiance @ LUMINANCE < tau)[..., None]
-    return DirectBand(environment_power(radiance * rest)), IrradianceMap(table, (0.0, tau))
+    rest = ~bright_texels(radiance, tau)[..., None]
+    return DirectBand(environment_power(radiance * rest)), IrradianceMap(table, tau)
 
 
 def environment_band(radiance: np.ndarray, l_max: int = 64, fraction: float = 0.99) -> float:
