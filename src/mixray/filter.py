@@ -695,7 +695,7 @@ class AxisAlignedFilter:
         by ``scale``. ``surface``: the depth along the ray (m) on this kind's surface, 0 where
         the pixel holds no sample of it, and the normal (``pack_surface``); ``step_m``: the
         centre's pixel footprint (m); ``placement``: (whether each pixel is a centre, its
-        lane in ``lanes``).
+        lane in ``lanes``, or None where ``lanes`` are all the pixels).
         The world distance to a neighbour k pixels away is taken as sqrt((k step)^2 + dz^2),
         dz the depth difference: exact for a plane seen at any slant to first order, and it
         spares gathering positions. Returns full-size arrays with the centres replaced, left
