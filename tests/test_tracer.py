@@ -234,3 +234,55 @@ def test_glossy_furnace_phong_sphere():
     cos_o = np.array([n_ @ (-p_ / np.linalg.norm(p_)) for n_, p_ in zip(b["normal"][patch].reshape(-1, 3),
                                                                      b["position"][patch].reshape(-1, 3))])
     assert np.allclose(b["L_glossy_expected"][patch].reshape(-1, 3)[:, 1], k_s * cos_o, rtol=0.01)
+
+
+def test_virtual_albedo_averages_texture_samples_over_the_pixel(tmp_path):
+    """k_V at pixels cut by a texture's black / white edge: unbiased for the texture's box
+    average over the pixel, with the spread of the 4 primary plus 16 texture samples."""
+    import imageio.v3 as iio
+
+    from mixray.tracer import TEXTURE_SAMPLES
+
+    texels = 256  # 3.2 texels per pixel: the bilinear ramp is a third of a pixel wide
+    texture = np.zeros((8, texels, 3), np.uint8)
+    texture[:, texels // 2:] = 255  # sRGB 0 / 255 decode to linear 0 / 1
+    iio.imwrite(tmp_path / "edge.png", texture)
+    intr = Intrinsics(40.0, 40.0, 20.0, 15.0)
+    capture = plane_capture([0, 0, 3.0], [0, 0, -1], intr, 40, 30)
+    z, edge_col, edge_frac = 1.0, 23, 0.3  # the edge 0.3 pixels right of column 23's centre
+    x_edge = (edge_col + edge_frac - intr.cx) / intr.fx * z
+    # Facing the camera (rotated about y), so u = (1 - (x - x_edge)) / 2: white left of the edge.
+    quad = VirtualObject({"type": "rectangle", "to_world": _quad_to_world(x_edge, z)},
+                         Material(texture=str(tmp_path / "edge.png")), name="edge")
+    r = Renderer(Scene(capture, constant_environment(), [quad], TraceSettings(aa=4, secondary=1)))
+    rows = slice(5, 25)
+    k = np.array([r.render(seed=s, filtered=False).buffers["k_V"][rows, edge_col, 0] for s in range(16)])
+
+    # The box average: white below x_edge - half a texel, black above, linear in between.
+    half_texel = 1.0 / texels  # the quad is 2 m wide
+    x = (edge_col + (np.arange(20000) + 0.5) / 20000 - 0.5 - intr.cx) / intr.fx * z
+    expected = np.clip((x_edge + half_texel - x) / (2 * half_texel), 0.0, 1.0).mean()
+    mean_dev, tol = mean_and_tolerance(k - expected)
+    assert abs(mean_dev) < tol
+    # Per frame: a k x k stratified estimate's variance is the sum over its strata of the
+    # variance of k(x) over each stratum (x uniform there), over (number of samples)^2.
+    def strata_variance(k_side):
+        xs = (np.arange(20000) + 0.5) / 20000  # within a stratum column, pixels
+        total = 0.0
+        for col in range(k_side):
+            x = (edge_col - 0.5 + (col + xs) / k_side - intr.cx) / intr.fx * z
+            albedo = np.clip((x_edge + half_texel - x) / (2 * half_texel), 0.0, 1.0)
+            total += k_side * albedo.var()  # k_side strata per column
+        return total
+    pooled_var = (strata_variance(2) + strata_variance(4)) / (4 + TEXTURE_SAMPLES) ** 2
+    primary_var = strata_variance(2) / 4**2
+    # 320 draws: the sample variance's standard error is ~8 % (1.5x for these
+    # non-Gaussian draws); 4 of them either side.
+    assert 0.5 * pooled_var < k.var(ddof=1) < 1.5 * pooled_var < 0.25 * primary_var
+
+
+def _quad_to_world(x_edge, z):
+    """A 2 x 2 m rectangle facing -z (towards the camera) whose centre column is x_edge."""
+    from mixray.virtual import object_transform
+
+    return object_transform([x_edge, 0.0, z], (0, 180, 0), [1.0, 1.0, 1.0])

@@ -31,7 +31,7 @@ BUFFER_DOCS = {
     "L_glossy_free": "L_glossy's samples with nothing in the way and no bounce light (environment alone)",
     "L_glossy_expected": "L_glossy_free's expectation, k_s n . V(r) per primary sample, mean over virtual samples",
     "M": "fraction of primary samples that see a real surface (1 = real pixel)",
-    "k_V": "diffuse albedo of the virtual surface (texture), mean over virtual samples",
+    "k_V": "diffuse albedo of the virtual surface (texture), mean over the virtual primary and texture samples",
     "position": "mean world-space position of the visible surface (metres)",
     "normal": "mean world-space unit normal of the visible surface",
     "position_r": "mean world-space position of the real surface, over the real primary samples (metres; 0 if none)",
@@ -67,9 +67,11 @@ def to_numpy_buffers(buffers: dict, shape_hw) -> dict[str, np.ndarray]:
     return {k: to_numpy(v, shape_hw) for k, v in buffers.items()}
 
 
-def accumulate(prim, lanes, aa: int, secondary: int) -> dict:
+def accumulate(prim, lanes, aa: int, secondary: int, texture=None) -> dict:
     """Reduce per-lane samples to per-pixel buffers (see module docstring): Dr.Jit arrays,
-    one lane per pixel in row-major order, left on the device for the filter stage."""
+    one lane per pixel in row-major order, left on the device for the filter stage.
+    ``texture``: per pixel (sum of k_d, count) of further camera rays that saw a virtual
+    surface (``tracer.texture_samples``), pooled with the primary samples' into k_V."""
     import drjit as dr
     import mitsuba as mi
 
@@ -107,9 +109,11 @@ def accumulate(prim, lanes, aa: int, secondary: int) -> dict:
     pw_real = mi.Float(prim["is_real"])
     pw_virt = 1.0 - pw_real
     ones = pw_real + pw_virt
-    n_virt_primary = dr.maximum(dr.block_sum(pw_virt, aa), 1.0)
+    n_virt_primary = dr.block_sum(pw_virt, aa)
+    k_sum, k_count = texture if texture is not None else (0.0, 0.0)
+    out["k_V"] = (dr.block_sum(prim["k_d"] * pw_virt, aa) + k_sum) / dr.maximum(n_virt_primary + k_count, 1.0)
+    n_virt_primary = dr.maximum(n_virt_primary, 1.0)
     out["phong_exponent"] = dr.block_sum(dr.select(prim["glossy"], prim["exponent"], 0.0) * pw_virt, aa) / n_virt_primary
-    out["k_V"] = dr.block_sum(prim["k_d"] * pw_virt, aa) / n_virt_primary
     out["L_glossy_expected"] = dr.block_sum(prim["lobe_expected"] * pw_virt, aa) / n_virt_primary
     out["position"] = dr.block_sum(prim["pos"] * ones, aa) / aa
     normal_sum = dr.block_sum(prim["n"] * ones, aa)

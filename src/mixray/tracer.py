@@ -34,6 +34,10 @@ pixel tiles (``interleaved_strata``). Measured on the demo (24 seeds): per-pixel
 deviation of E_dir 0.75 -> 0.48, of E_ind 0.23 -> 0.21; composite RMSE at 16 spp 0.046 ->
 0.034, at 1024 spp 0.0050 -> 0.0047. The tile's joint stratification added no measurable
 gain over the per-pixel one (a 4 x 4 block mean falls by the same 4x as i.i.d. pixels).
+Where a primary sample sees a virtual surface, 16 more camera rays look up its albedo
+(``texture_samples``): <k_V> multiplies the filtered irradiance unfiltered, and its 4-sample
+estimate was the largest error left on a textured object (3 seeds, filtered composite RMSE:
+desk 0.00494 -> 0.00474, sun 0.00582 -> 0.00562, glossy, untextured, unchanged; +8 ms).
 """
 
 from __future__ import annotations
@@ -49,7 +53,9 @@ from .envmap import LUMINANCE
 SEED_PRIMARY = 0x5EED_0001
 SEED_SECONDARY = 0x5EED_0002
 SEED_STRATA = 0x5EED_0003
+SEED_TEXTURE = 0x5EED_0004
 TILE_PX = 4  # interleaved sampling: a 4 x 4 pixel tile splits each stratum 16 ways
+TEXTURE_SAMPLES = 16  # camera rays per pixel for the virtual albedo <k_V> (texture_samples)
 
 
 @dataclass
@@ -130,6 +136,21 @@ def subpixel_positions(pixel, sub, aa: int, width: int, rng):
     return px, py
 
 
+def visible_surface(realmap, virtual, pixel, px, py):
+    """Lines 4-6 for camera rays through (px, py) of ``pixel``: the ray, its virtual hit,
+    whether the real surface is nearer (also where no virtual surface was hit) and the real
+    surface's (distance, position, normal)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    origin, direction, dir_cam_z = camera_rays(realmap.intr, realmap.cam_to_world, px, py)
+    ray = mi.Ray3f(origin, direction)
+    si = virtual.intersect(ray, mi.Bool(True))  # trace_primary_ray_optix
+    depth_v = dr.select(si.is_valid(), si.t, dr.inf)
+    real = realmap.lookup(pixel, dir_cam_z, origin, direction, mi.Bool(True))
+    return ray, si, real[0] < depth_v, real
+
+
 def trace_primary(realmap, virtual, settings: TraceSettings):
     """Lines 3-12: per primary sample, the visible surface and whether it is real."""
     import drjit as dr
@@ -141,27 +162,54 @@ def trace_primary(realmap, virtual, settings: TraceSettings):
     pixel = lane // settings.aa
     rng = _rng(n_lanes, settings.seed, SEED_PRIMARY)
     px, py = subpixel_positions(pixel, lane % settings.aa, settings.aa, realmap.width, rng)
-    origin, direction, dir_cam_z = camera_rays(realmap.intr, realmap.cam_to_world, px, py)
-    ray = mi.Ray3f(origin, direction)
-
-    si = virtual.intersect(ray, mi.Bool(True))  # trace_primary_ray_optix
-    depth_v = dr.select(si.is_valid(), si.t, dr.inf)
-    depth_r, pos_r, n_r = realmap.lookup(pixel, dir_cam_z, origin, direction, mi.Bool(True))
-    is_real = depth_r < depth_v  # also true where no virtual surface was hit
+    ray, si, is_real, (depth_r, pos_r, n_r) = visible_surface(realmap, virtual, pixel, px, py)
 
     n_v = si.sh_frame.n
-    n_v = dr.select(dr.dot(n_v, direction) > 0, -n_v, n_v)  # two-sided virtual surfaces
+    n_v = dr.select(dr.dot(n_v, ray.d) > 0, -n_v, n_v)  # two-sided virtual surfaces
     k_d, k_s, exponent, glossy = virtual.material(si, ~is_real & si.is_valid())
     prim = dict(
         is_real=is_real,
         pos=dr.select(is_real, pos_r, si.p),
         n=dr.select(is_real, n_r, n_v),
-        wo=-direction,
-        dist=dr.select(is_real, depth_r, depth_v),
+        wo=-ray.d,
+        dist=dr.select(is_real, depth_r, si.t),
         k_d=k_d, k_s=k_s, exponent=exponent, glossy=glossy & ~is_real,
     )
     dr.eval(prim)
     return prim
+
+
+def texture_samples(realmap, virtual, prim, settings: TraceSettings):
+    """Per pixel, the sum of the virtual albedo k_d over ``TEXTURE_SAMPLES`` more camera
+    rays (stratified over the pixel) and how many of them see a virtual surface, traced only
+    for pixels where a primary sample saw one (0 elsewhere).
+
+    Why: the composite factors <k_V E_v> into <k_V> <E_v> (supplementary, line 27's
+    remark), and <k_V> is not filtered: from the 4 primary samples alone a texture's
+    sub-pixel detail was the largest error left on virtual pixels (desk: the converged k_V in
+    its place took the filtered composite's MSE from 24.3e-6 to 21.6e-6). These rays only
+    look up the texture, at about 2 % of the pixels."""
+    import drjit as dr
+    import mitsuba as mi
+
+    n_pixels = realmap.width * realmap.height
+    k_sum, count = dr.zeros(mi.Color3f, n_pixels), dr.zeros(mi.Float, n_pixels)
+    sees_virtual = dr.block_sum(mi.Float(~prim["is_real"]), settings.aa) > 0
+    pixels = dr.compress(sees_virtual)
+    if dr.width(pixels) == 0:
+        return k_sum, count
+    n_lanes = dr.width(pixels) * TEXTURE_SAMPLES
+    lane = dr.arange(mi.UInt32, n_lanes)
+    pixel = dr.gather(mi.UInt32, pixels, lane // TEXTURE_SAMPLES)
+    rng = _rng(n_lanes, settings.seed, SEED_TEXTURE)
+    px, py = subpixel_positions(pixel, lane % TEXTURE_SAMPLES, TEXTURE_SAMPLES, realmap.width, rng)
+    _, si, is_real, _ = visible_surface(realmap, virtual, pixel, px, py)
+    virt = ~is_real & si.is_valid()
+    k_d = virtual.material(si, virt)[0]
+    dr.eval(k_d, virt)  # one kernel for both sums, not a ray cast for each
+    dr.scatter(k_sum, dr.block_sum(k_d, TEXTURE_SAMPLES), pixels)
+    dr.scatter(count, dr.block_sum(mi.Float(virt), TEXTURE_SAMPLES), pixels)
+    return k_sum, count
 
 
 def phong_lobe(wo, n, wi, exponent):
@@ -390,4 +438,5 @@ def trace(realmap, virtual, env, cam_radiance, settings: TraceSettings, glossy_m
     prim = trace_primary(realmap, virtual, settings)
     prim["lobe_expected"] = expected_lobe_radiance(prim, glossy_maps or {})
     lanes = trace_secondary(prim, realmap, virtual, env, cam_radiance, settings, bright_luminance)
-    return accumulate(prim, lanes, settings.aa, settings.secondary)
+    texture = texture_samples(realmap, virtual, prim, settings)
+    return accumulate(prim, lanes, settings.aa, settings.secondary, texture)
