@@ -80,25 +80,24 @@ def accumulate(prim, lanes, aa: int, secondary: int, texture=None) -> dict:
     # otherwise re-trace the whole secondary wavefront.
     dr.eval(lanes)
     w_real = mi.Float(lanes["is_real"])
-    w_virt = 1.0 - w_real
     n_real = dr.block_sum(w_real, per_pixel)
     n_virt = per_pixel - n_real
 
-    def mean(x, weight, count):
-        return dr.block_sum(x * weight, per_pixel) / dr.maximum(count, 1.0)
+    def mean(x, count):  # x: 0 on the lanes of the other kind (the tracer's selects)
+        return dr.block_sum(x, per_pixel) / dr.maximum(count, 1.0)
 
     no_glossy = dr.zeros(mi.Color3f, dr.width(w_real))
     out = {
-        "E_dir_r": mean(lanes["e_dir_r"], w_real, n_real),
-        "E_dir_rv": mean(lanes["e_dir_rv"], w_real, n_real),
-        "E_ind_r": mean(lanes["e_ind_r"], w_real, n_real),
-        "E_ind_rv": mean(lanes["e_ind_rv"], w_real, n_real),
-        "E_dir_v": mean(lanes["e_dir_rv"], w_virt, n_virt),
-        **({"E_sun_r": mean(lanes["e_sun_r"], w_real, n_real), "E_sun_rv": mean(lanes["e_sun_rv"], w_real, n_real),
-            "E_sun_v": mean(lanes["e_sun_rv"], w_virt, n_virt)} if "e_sun_r" in lanes else {}),
-        "E_ind_v": mean(lanes["e_ind_rv"], w_virt, n_virt),
-        "L_glossy": mean(lanes.get("glossy", no_glossy), w_virt, n_virt),
-        "L_glossy_free": mean(lanes.get("glossy_free", no_glossy), w_virt, n_virt),
+        "E_dir_r": mean(lanes["e_dir_r"], n_real),
+        "E_dir_rv": mean(lanes["e_dir_rv"], n_real),
+        "E_ind_r": mean(lanes["e_ind_r"], n_real),
+        "E_ind_rv": mean(lanes["e_ind_rv"], n_real),
+        "E_dir_v": mean(lanes["e_dir_v"], n_virt),
+        **({"E_sun_r": mean(lanes["e_sun_r"], n_real), "E_sun_rv": mean(lanes["e_sun_rv"], n_real),
+            "E_sun_v": mean(lanes["e_sun_v"], n_virt)} if "e_sun_r" in lanes else {}),
+        "E_ind_v": mean(lanes["e_ind_v"], n_virt),
+        "L_glossy": mean(lanes.get("glossy", no_glossy), n_virt),
+        "L_glossy_free": mean(lanes.get("glossy_free", no_glossy), n_virt),
         "M": n_real / per_pixel,
         **{f"{k}_min": dr.block_reduce(dr.ReduceOp.Min, lanes[k], per_pixel)
            for k in ("dist_dir", "dist_ind", "dist_dir_r", "dist_ind_r")},

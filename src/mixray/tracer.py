@@ -301,11 +301,13 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
     if bright_luminance is not None:  # the same samples' part from the map's bright texels
         bright = dr.dot(l_env, mi.Color3f(*map(float, LUMINANCE))) >= bright_luminance
         out.update(e_sun_r=dr.select(is_real & unoccluded_r & bright, e_sample, zero),
-                   e_sun_rv=dr.select(unoccluded_rv & bright, e_sample, zero))
+                   e_sun_rv=dr.select(is_real & unoccluded_rv & bright, e_sample, zero),
+                   e_sun_v=dr.select(~is_real & unoccluded_rv & bright, e_sample, zero))
     out.update(
         is_real=is_real,
         e_dir_r=dr.select(is_real & unoccluded_r, e_sample, zero),
-        e_dir_rv=dr.select(unoccluded_rv, e_sample, zero),
+        e_dir_rv=dr.select(is_real & unoccluded_rv, e_sample, zero),
+        e_dir_v=dr.select(~is_real & unoccluded_rv, e_sample, zero),
         dist_dir=dr.select(lit, dr.minimum(hit_dist_v, hit_dist_r), dr.inf),
         dist_dir_r=dr.select(lit, hit_dist_r, dr.inf),
         lambda_dir=occluder_slope(cos_env, dr.minimum(hit_dist_v, hit_dist_r), lit),
@@ -322,7 +324,8 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
     # Nearer hit wins; only-virtual / only-real hits and misses are the cases line 37 omits.
     l_ind_rv = dr.select(nearest_virtual, l_ind_v, dr.select(hit_r, l_ind_r, zero))
     weight = dr.select(valid, cos_i / dr.maximum(pdf_i, 1e-20), 0.0)
-    out["e_ind_rv"] = l_ind_rv * weight
+    out["e_ind_rv"] = dr.select(is_real, l_ind_rv * weight, zero)
+    out["e_ind_v"] = dr.select(is_real, zero, l_ind_rv * weight)
     out["e_ind_r"] = dr.select(is_real & hit_r, l_ind_r * weight, zero)
     out["dist_ind"] = dr.select(valid, dr.minimum(hit_dist_v, hit_dist_r), dr.inf)
     out["dist_ind_r"] = dr.select(valid, hit_dist_r, dr.inf)
