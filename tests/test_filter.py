@@ -62,7 +62,7 @@ def test_nothing_leaks_across_the_real_virtual_boundary(plane_frame):
     h, w = b["M"].shape
     virtual = np.zeros((h, w), bool)
     virtual[:, w // 2:] = True  # same plane, same normals: only the kind differs
-    b["M"] = np.where(virtual, 0.0, 1.0).astype(np.float32)
+    b["M"] = b["coverage"] = np.where(virtual, 0.0, 1.0).astype(np.float32)
     for suffix in ("r", "v"):  # both kinds' surfaces are the plane: only the kind differs
         b[f"position_{suffix}"], b[f"normal_{suffix}"] = b["position"], b["normal"]
     # L_glossy_free is 0 inside, so that L_glossy's control variate leaves it as it is.
@@ -76,6 +76,38 @@ def test_nothing_leaks_across_the_real_virtual_boundary(plane_frame):
         inside = ~virtual if kind == "real" else virtual
         # Shared-exponent neighbours (2^-9 relative for grey); one leaking 100 would add far more.
         assert np.allclose(out[k][inside], want[k], rtol=2.0**-9 + 1e-6, atol=0), k
+
+
+@pytest.mark.parametrize("with_sun", [False, True])
+def test_a_kind_only_the_coverage_samples_saw_is_filled_from_its_neighbours(plane_frame, with_sun):
+    """Either side of a real / virtual edge, a column whose primary samples all saw one kind
+    while its coverage samples saw both: the other kind's values come from its neighbours
+    (with a sun, its unfiltered part too) and the composite's M is the pooled coverage."""
+    r, f = plane_frame
+    b = {k: v.copy() for k, v in f.buffers.items()}
+    h, w = b["M"].shape
+    virtual = np.zeros((h, w), bool)
+    virtual[:, w // 2:] = True
+    b["M"] = np.where(virtual, 0.0, 1.0).astype(np.float32)
+    b["coverage"] = b["M"].copy()
+    b["coverage"][:, w // 2 - 1] = 0.75  # all primary samples real, a quarter of the rest virtual
+    b["coverage"][:, w // 2] = 0.25
+    for suffix in ("r", "v"):
+        b[f"position_{suffix}"], b[f"normal_{suffix}"] = b["position"], b["normal"]
+    want = {k: 1.0 if kind == "real" else 0.0 if k == "L_glossy_free" else 5.0 for k, (_, _, kind) in BUFFER_BANDS.items()}
+    for k, (_, _, kind) in BUFFER_BANDS.items():
+        inside = ~virtual if kind == "real" else virtual
+        b[k] = np.repeat(np.where(inside, want[k], 0.0).astype(np.float32)[..., None], 3, axis=2)
+    if with_sun:  # 40 % of each direct buffer from the sun
+        from mixray.filter import SUN_BUFFERS
+
+        for k, part in SUN_BUFFERS.items():
+            b[part] = 0.4 * b[k]
+    out, _ = run_filter(r, b)
+    for k in AOV_BUFFERS:
+        column = w // 2 if BUFFER_BANDS[k][2] == "real" else w // 2 - 1  # the kind it lacked
+        assert np.allclose(out[k][:, column], want[k], rtol=2.0**-9 + 1e-6, atol=0), k
+    assert np.array_equal(out["M"], b["coverage"])
 
 
 def test_the_filter_reads_the_tracers_buffers_where_they_are(plane_frame):

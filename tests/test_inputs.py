@@ -143,12 +143,15 @@ def test_render_writes_every_output(tmp_path):
     layers = read_exr(str(out / "layers.exr"))
     buffers = read_exr(str(out / "buffers.exr"))
     comp = read_exr(str(out / "composite.exr"))
-    # The layers rebuild the composite: plate * matte * M + premultiplied virtual.
+    # The layers rebuild the composite: plate * matte * (1 - alpha) + premultiplied virtual.
     plate = mixray.load_scene(path).capture.color
-    m = buffers["M"][..., None]
+    m = 1 - layers["virtual.A"][..., None]
     rebuilt = plate * np.stack([layers[f"matte.{c}"] for c in "RGB"], -1) * m + np.stack([layers[f"virtual.{c}"] for c in "RGB"], -1)
     assert np.allclose(rebuilt, np.stack([comp[c] for c in "RGB"], -1), rtol=1e-5, atol=1e-6)
-    assert np.allclose(layers["virtual.A"], 1 - buffers["M"])
+    # Alpha: the pooled coverage, or the primary samples' M where the filter could not fill
+    # a kind the pooled one needs.
+    alpha_is = np.isclose(layers["virtual.A"], 1 - buffers["coverage"]) | np.isclose(layers["virtual.A"], 1 - buffers["M"])
+    assert alpha_is.all()
 
 
 @pytest.mark.parametrize("command", ["render", "render-seq", "eval", "demo", "bench", "flatland", "eval-filter"])

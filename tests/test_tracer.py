@@ -139,6 +139,36 @@ def test_silhouette_mask_values():
     assert np.all(m[rows, edge_col + 1:] == 0.0)
 
 
+def test_coverage_pools_primary_and_coverage_samples_without_bias():
+    """A virtual quad's edge 0.3 pixels right of a column's centre: the column is 80 % real.
+    M (4 primary samples) and the pooled coverage (+16) are both unbiased; the pooled one's
+    spread is what its strata predict, a tenth of M's variance."""
+    from mixray.buffers import COVERAGE_SAMPLES
+
+    intr = Intrinsics(40.0, 40.0, 20.0, 15.0)
+    capture = plane_capture([0, 0, 3.0], [0, 0, -1], intr, 40, 30)
+    z, edge_col, edge_frac = 1.0, 26, 0.3
+    x_edge = (edge_col + edge_frac - intr.cx) / intr.fx * z
+    quad = rectangle([x_edge + 1.0, 0, z], (1.0, 1.0), rotate=(0, 180, 0))
+    r = Renderer(Scene(capture, constant_environment(), [quad], TraceSettings(aa=4, secondary=1)))
+    rows = slice(5, 25)
+    frames = [r.render(seed=s, filtered=False).buffers for s in range(16)]
+    m = np.array([b["M"][rows, edge_col] for b in frames])
+    cover = np.array([b["coverage"][rows, edge_col] for b in frames])
+    real = 0.5 + edge_frac
+    for x in (m, cover):
+        mean_dev, tol = mean_and_tolerance(x - real)
+        assert abs(mean_dev) < tol
+    # k x k strata: only the stratum column holding the edge varies, k strata of Bernoulli(q).
+    def strata_variance(k_side):
+        q = ((0.5 + edge_frac) * k_side) % 1.0  # real share of that column
+        return k_side * q * (1 - q)
+    pooled_var = (strata_variance(2) + strata_variance(4)) / (4 + COVERAGE_SAMPLES) ** 2
+    assert 0.5 * pooled_var < cover.var(ddof=1) < 1.5 * pooled_var < 0.25 * strata_variance(2) / 4**2
+    # Away from the edge both are exact.
+    assert all(np.all(b["coverage"][rows, :edge_col] == 1) and np.all(b["coverage"][rows, edge_col + 1:] == 0) for b in frames)
+
+
 def test_virtual_to_real_colour_bleeding(floor_scene_parts):
     capture, _ = floor_scene_parts
     foot = camera_point(capture, 24, 18)
@@ -236,12 +266,12 @@ def test_glossy_furnace_phong_sphere():
     assert np.allclose(b["L_glossy_expected"][patch].reshape(-1, 3)[:, 1], k_s * cos_o, rtol=0.01)
 
 
-def test_virtual_albedo_averages_texture_samples_over_the_pixel(tmp_path):
+def test_virtual_albedo_averages_coverage_samples_over_the_pixel(tmp_path):
     """k_V at pixels cut by a texture's black / white edge: unbiased for the texture's box
-    average over the pixel, with the spread of the 4 primary plus 16 texture samples."""
+    average over the pixel, with the spread of the 4 primary plus 16 coverage samples."""
     import imageio.v3 as iio
 
-    from mixray.tracer import TEXTURE_SAMPLES
+    from mixray.buffers import COVERAGE_SAMPLES
 
     texels = 256  # 3.2 texels per pixel: the bilinear ramp is a third of a pixel wide
     texture = np.zeros((8, texels, 3), np.uint8)
@@ -274,7 +304,7 @@ def test_virtual_albedo_averages_texture_samples_over_the_pixel(tmp_path):
             albedo = np.clip((x_edge + half_texel - x) / (2 * half_texel), 0.0, 1.0)
             total += k_side * albedo.var()  # k_side strata per column
         return total
-    pooled_var = (strata_variance(2) + strata_variance(4)) / (4 + TEXTURE_SAMPLES) ** 2
+    pooled_var = (strata_variance(2) + strata_variance(4)) / (4 + COVERAGE_SAMPLES) ** 2
     primary_var = strata_variance(2) / 4**2
     # 320 draws: the sample variance's standard error is ~8 % (1.5x for these
     # non-Gaussian draws); 4 of them either side.

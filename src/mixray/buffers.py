@@ -11,6 +11,10 @@ kind even where a pixel holds both:
 
 The paper's single E_rv buffer (sum over all 16 samples / 16) equals
 ``M * E_rv + (1 - M) * E_v``. Buffers of a kind a pixel does not hold are 0.
+
+``M`` is the primary samples' real fraction (the kinds the lighting samples hold);
+``coverage`` pools them with the tracer's coverage samples (``tracer.coverage_samples``),
+and is what the composite uses wherever the filter could fill each kind it needs.
 """
 
 from __future__ import annotations
@@ -30,8 +34,9 @@ BUFFER_DOCS = {
     "L_glossy": "Phong-lobe reflected radiance of glossy virtual surfaces (env radiance units)",
     "L_glossy_free": "L_glossy's samples with nothing in the way and no bounce light (environment alone)",
     "L_glossy_expected": "L_glossy_free's expectation, k_s n . V(r) per primary sample, mean over virtual samples",
-    "M": "fraction of primary samples that see a real surface (1 = real pixel)",
-    "k_V": "diffuse albedo of the virtual surface (texture), mean over the virtual primary and texture samples",
+    "M": "fraction of primary samples that see a real surface (1 = real pixel): the kinds the lighting samples hold",
+    "coverage": "fraction of all camera samples (primary + coverage samples) that see a real surface: the composite's M where the filter fills the kinds",
+    "k_V": "diffuse albedo of the virtual surface (texture), mean over the virtual primary and coverage samples",
     "position": "mean world-space position of the visible surface (metres)",
     "normal": "mean world-space unit normal of the visible surface",
     "position_r": "mean world-space position of the real surface, over the real primary samples (metres; 0 if none)",
@@ -48,6 +53,10 @@ BUFFER_DOCS = {
     "lambda_ind_max": "max over indirect rays of cos^2(theta) / hit distance, real + virtual (1 / m)",
     "lambda_ind_r_max": "max over indirect rays of cos^2(theta) / hit distance, real surfaces (1 / m)",
 }
+
+# What ``tracer.coverage_samples`` sums per pixel.
+COVERAGE_KEYS = ("virtual", "traced", "k_d", "position_v", "normal_v", "position_r", "normal_r")
+COVERAGE_SAMPLES = 16  # more camera rays per pixel for <k_V> and the coverage near virtual objects
 
 IRRADIANCE_BUFFERS = ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv", "E_dir_v", "E_ind_v", "L_glossy")
 
@@ -67,11 +76,11 @@ def to_numpy_buffers(buffers: dict, shape_hw) -> dict[str, np.ndarray]:
     return {k: to_numpy(v, shape_hw) for k, v in buffers.items()}
 
 
-def accumulate(prim, lanes, aa: int, secondary: int, texture=None) -> dict:
+def accumulate(prim, lanes, aa: int, secondary: int, coverage: dict | None = None) -> dict:
     """Reduce per-lane samples to per-pixel buffers (see module docstring): Dr.Jit arrays,
     one lane per pixel in row-major order, left on the device for the filter stage.
-    ``texture``: per pixel (sum of k_d, count) of further camera rays that saw a virtual
-    surface (``tracer.texture_samples``), pooled with the primary samples' into k_V."""
+    ``coverage``: per pixel sums over further camera rays (``tracer.coverage_samples``),
+    pooled with the primary samples' into k_V and ``coverage``."""
     import drjit as dr
     import mitsuba as mi
 
@@ -109,19 +118,26 @@ def accumulate(prim, lanes, aa: int, secondary: int, texture=None) -> dict:
     pw_virt = 1.0 - pw_real
     ones = pw_real + pw_virt
     n_virt_primary = dr.block_sum(pw_virt, aa)
-    k_sum, k_count = texture if texture is not None else (0.0, 0.0)
-    out["k_V"] = (dr.block_sum(prim["k_d"] * pw_virt, aa) + k_sum) / dr.maximum(n_virt_primary + k_count, 1.0)
-    n_virt_primary = dr.maximum(n_virt_primary, 1.0)
-    out["phong_exponent"] = dr.block_sum(dr.select(prim["glossy"], prim["exponent"], 0.0) * pw_virt, aa) / n_virt_primary
-    out["L_glossy_expected"] = dr.block_sum(prim["lobe_expected"] * pw_virt, aa) / n_virt_primary
+    n_real_primary = aa - n_virt_primary
+    more = coverage if coverage is not None else {k: 0.0 for k in COVERAGE_KEYS}
+    n_virt_more = more["virtual"]
+    n_real_more = more["traced"] * COVERAGE_SAMPLES - n_virt_more
+    # Over the primary and the coverage samples together.
+    out["coverage"] = (n_real_primary + n_real_more) / (aa + more["traced"] * COVERAGE_SAMPLES)
+    out["k_V"] = (dr.block_sum(prim["k_d"] * pw_virt, aa) + more["k_d"]) / dr.maximum(n_virt_primary + n_virt_more, 1.0)
+    out["phong_exponent"] = dr.block_sum(dr.select(prim["glossy"], prim["exponent"], 0.0) * pw_virt, aa) / dr.maximum(n_virt_primary, 1.0)
+    out["L_glossy_expected"] = dr.block_sum(prim["lobe_expected"] * pw_virt, aa) / dr.maximum(n_virt_primary, 1.0)
     out["position"] = dr.block_sum(prim["pos"] * ones, aa) / aa
     normal_sum = dr.block_sum(prim["n"] * ones, aa)
     out["normal"] = normal_sum / dr.maximum(dr.norm(normal_sum), 1e-12)
-    # The surface of each kind apart (a silhouette pixel sees both), for the filter.
-    n_real_primary = dr.maximum(dr.block_sum(pw_real, aa), 1.0)
-    for suffix, weight, count in (("r", pw_real, n_real_primary), ("v", pw_virt, n_virt_primary)):
-        out[f"position_{suffix}"] = dr.block_sum(prim["pos"] * weight, aa) / count
-        kind_normal = dr.block_sum(prim["n"] * weight, aa)
+    # The surface of each kind apart (a silhouette pixel sees both), for the filter; from the
+    # coverage samples where no primary sample saw that kind (the filter fills its values).
+    for suffix, weight, count, more_count in (("r", pw_real, n_real_primary, n_real_more),
+                                              ("v", pw_virt, n_virt_primary, n_virt_more)):
+        mine = count > 0
+        position = dr.select(mine, dr.block_sum(prim["pos"] * weight, aa), more[f"position_{suffix}"])
+        out[f"position_{suffix}"] = position / dr.maximum(dr.select(mine, count, more_count), 1.0)
+        kind_normal = dr.select(mine, dr.block_sum(prim["n"] * weight, aa), more[f"normal_{suffix}"])
         out[f"normal_{suffix}"] = kind_normal / dr.maximum(dr.norm(kind_normal), 1e-12)
     dr.eval(out)
     return out

@@ -67,7 +67,12 @@ where M < 1) and, on that kind's surface (the ``position_r`` / ``normal_r`` or `
 buffers), its normal is within 20 degrees and its depth within 5 %: a silhouette pixel's
 real samples pool with the real surface around it (measured: desk 0.0057 -> 0.0054, its
 silhouette pixels' share of the squared error 16 % -> 7 %; sun 0.0102 -> 0.0100; glossy
-0.0061 -> 0.0059; 35 and 50 degrees now: desk 0.0050 both). The taps reach 2 sigma, clamped
+0.0061 -> 0.0059; 35 and 50 degrees now: desk 0.0050 both). The centres are the pixels
+whose composite needs the kind: those holding its samples, and those where only the
+tracer's coverage samples saw it (``coverage``), whose values their neighbours fill (the
+sun's unfiltered part from a 5 x 5 window, ``fill_from_neighbours``); the stage hands on
+M = the pooled coverage wherever each kind it needs has values, else the primary samples'
+M (3 seeds: desk 0.00474 -> 0.00462, glossy 0.00458 -> 0.00454, sun 0.00562 -> 0.00547). The taps reach 2 sigma, clamped
 to ``max_radius_px`` = 10 pixels (14 pixels, at c = 3: desk 0.0052 -> 0.0051, sun 0.0080 ->
 0.0079, with 40 % more taps; a
 2 x 2 coarse level for the wide kernels measured 10 % worse RMSE: cells average across the
@@ -403,7 +408,7 @@ def filter_inputs(grid: PixelGrid, buffers: dict, lobe_bands: dict[float, float]
     in one kernel), and ``brho``, Brho (rad^-1) per pixel from its Phong exponent
     (``lobe_bands``: the scene's exponents -> flatland.brho_phong; 0 where not glossy)."""
     names = {*SURFACE_BUFFERS, *BUFFER_BANDS, *(v[1] for v in BUFFER_BANDS.values()),
-             *(v for v in SUN_BUFFERS.values() if v in buffers)}
+             *(v for v in SUN_BUFFERS.values() if v in buffers), *(["coverage"] if "coverage" in buffers else [])}
     # The tracer's 3-vectors are Point3f / Normal3f / Color3f: one type (Vector3f) for gathers.
     out = {k: grid.to_drjit(buffers[k]) if isinstance(buffers[k], np.ndarray)
            else mi.Vector3f(buffers[k]) if dr.depth_v(buffers[k]) > 1 else buffers[k] for k in names}
@@ -458,6 +463,37 @@ def normal_bands(settings: FilterSettings, brho) -> dict:
 
 
 OCTAHEDRAL_BITS = 8
+
+
+def fill_from_neighbours(grid: PixelGrid, surface, holds, lanes, arrays: list, settings: FilterSettings,
+                         radius: int = 2):
+    """For the pixels ``lanes``, the mean of each of ``arrays`` (per-pixel mi.Float) over the
+    (2 radius + 1)^2 window's pixels that hold samples of the kind (``holds``) on the same
+    surface (``surface`` as the passes read it: depth within the depth tolerance, normal
+    within the normal angle); and whether any did."""
+    side = 2 * radius + 1
+    row, col = mi.Int32(lanes // grid.width), mi.Int32(lanes % grid.width)
+    key_i, nrm_i = unpack_surface(dr.gather(mi.UInt32, surface, lanes))
+    key_i = 0.5 * key_i  # a centre without samples carries its depth doubled
+    tolerance = settings.depth_tolerance * key_i
+
+    def body(k, count, *sums):
+        r, c = row + k // side - radius, col + k % side - radius
+        inside = (r >= 0) & (r < grid.height) & (c >= 0) & (c < grid.width)
+        j = mi.UInt32(dr.select(inside, r * grid.width + c, 0))
+        key_j, nrm_j = unpack_surface(dr.gather(mi.UInt32, surface, j))
+        ok = inside & dr.gather(mi.Bool, holds, j) & (dr.abs(key_j - key_i) <= tolerance)
+        ok &= dr.dot(nrm_i, nrm_j) >= settings.normal_cos
+        w = dr.select(ok, 1.0, 0.0)
+        return (k + 1, count + w, *(x + w * dr.gather(mi.Float, a, j) for x, a in zip(sums, arrays)))
+
+    n = dr.width(lanes)
+    out = dr.while_loop((mi.Int32(0), dr.zeros(mi.Float, n), *(dr.zeros(mi.Float, n) for _ in arrays)),
+                        lambda k, *_: k < side * side, body)
+    count, sums = out[1], out[2:]
+    means = [x / dr.maximum(count, 1.0) for x in sums]
+    dr.eval(means, count)
+    return means, count > 0
 
 
 def pack_surface(depth, normal):
@@ -577,7 +613,7 @@ class AxisAlignedFilter:
         filtered, sig_px = self.filter(grid, inputs, bands, angular)
         aovs = {**_per_array({f"band_{k}": bands[k] for k in AOV_BUFFERS}, grid.to_numpy),
                 **_per_array({f"sigma_px_{k}": sig_px[k] for k in AOV_BUFFERS}, grid.to_numpy)}
-        return {k: grid.to_numpy(v) for k, v in filtered.items() if k in AOV_BUFFERS}, aovs
+        return {k: grid.to_numpy(v) for k, v in filtered.items() if k in (*AOV_BUFFERS, "M")}, aovs
 
     def filter(self, grid: PixelGrid, inputs: dict, bands: dict, angular: dict) -> tuple[dict, dict]:
         """The separable passes over ``inputs`` (``filter_inputs``) with per-pixel ``bands``
@@ -600,14 +636,20 @@ class AxisAlignedFilter:
         falloff = {k: (angular[k] / width[k]) ** 2 if isinstance(angular[k], float) else dr.square(angular[k] / width[k])
                    for k in BUFFER_BANDS}
         m = inputs["M"]
+        cover = inputs.get("coverage", m)
+        filled = {}
         # Real buffers are filtered over the pixels holding real samples, virtual ones over
         # those holding virtual samples, each on the surface of its own kind: a silhouette
         # pixel's real samples lie on the real surface behind the edge and pool with their
         # real neighbours (with the kinds kept apart by M >= 0.5 instead, the 0.1 % of
         # silhouette pixels held 16 % of the demo's squared error).
-        for kind, holds, suffix in (("real", m > 0, "r"), ("virtual", m < 1, "v")):
+        # The centres are the pixels whose composite needs the kind: those holding its samples
+        # and those where only the coverage samples saw it, whose values the neighbours fill.
+        for kind, holds, needs, suffix in (("real", m > 0, cover > 0, "r"), ("virtual", m < 1, cover < 1, "v")):
             names = [k for k, v in BUFFER_BANDS.items() if v[2] == kind]
-            lanes = dr.compress(holds)
+            centres = holds | needs
+            filled[kind] = holds
+            lanes = dr.compress(centres)
             if dr.width(lanes) == 0:
                 continue
             # Mostly holding (the real kind): every pixel is a centre, as placing the centres'
@@ -618,8 +660,10 @@ class AxisAlignedFilter:
                 lanes = dr.arange(mi.UInt32, dr.width(holds))
             # The neighbour's depth along its ray (m), 0 where it holds no sample of this kind
             # (it then fails the depth test), and its normal, packed in one word.
-            surface = pack_surface(dr.select(holds, dr.norm(inputs[f"position_{suffix}"] - cam), 0.0),
-                                   inputs[f"normal_{suffix}"])
+            # A centre without samples of its own carries its depth doubled: as a neighbour it
+            # then fails the depth test.
+            depth = dr.norm(inputs[f"position_{suffix}"] - cam)
+            surface = pack_surface(dr.select(holds, depth, dr.select(centres, 2.0 * depth, 0.0)), inputs[f"normal_{suffix}"])
             sigma = dr.gather(mi.Float, functools.reduce(dr.maximum, [sig_px[k] for k in names]), lanes)
             taps = mi.Int32(dr.minimum(dr.ceil(s.radius_in_sigmas * sigma), s.max_radius_px))
             kernels = [(inv2var[k], falloff[k]) for k in names]
@@ -638,15 +682,36 @@ class AxisAlignedFilter:
             # than the largest loses nothing above 2^-31 of the largest's values.
             # Opaque: as a literal, every new power of two would compile new pass kernels.
             scale = dr.opaque(mi.Float, unit_scale([c for k in names for c in values[k]]))
+            reached = dr.zeros(mi.Bool, dr.width(holds))
             for axis in (0, 1):
-                values = self._pass(values, names, scale, kernels, centre, (holds, slot), surface, step_m, taps, axis,
-                                    grid)
+                values, found = self._pass(values, names, scale, kernels, centre, (centres, holds, slot),
+                                           surface, step_m, taps, axis, grid)
+                reached |= found
+            filled[kind] = holds | reached
+            # The sun's part, left unfiltered, of a centre without samples: its neighbours'.
+            parts = [k for k in names if k in sun]
+            to_fill = dr.compress(centres & ~holds) if parts else mi.UInt32()
+            if dr.width(to_fill) > 0:
+                means, found = fill_from_neighbours(grid, surface, holds, to_fill,
+                                                    [c for k in parts for c in sun[k]], s)
+                placed = [dr.zeros(mi.Float, dr.width(holds)) for _ in means]  # fresh: the inputs stay as they are
+                for full, part in zip(placed, means):
+                    dr.scatter(full, part, to_fill)
+                for i, k in enumerate(parts):
+                    sun[k] = [dr.select(holds, x, placed[3 * i + c]) for c, x in enumerate(sun[k])]
+                missing = dr.zeros(mi.Bool, dr.width(holds))
+                dr.scatter(missing, ~found, to_fill)
+                filled[kind] &= ~missing
             values.update({k: [values[k][c] * d[c] for c in range(3)] for k, d in demodulation.items()})
-            if kind == "virtual":
-                values["L_glossy"] = self.glossy_control_variate(inputs, values["L_glossy"], values["L_glossy_free"])
+            if kind == "virtual":  # the control variate's expectation is the primary samples'
+                corrected = self.glossy_control_variate(inputs, values["L_glossy"], values["L_glossy_free"])
+                values["L_glossy"] = [dr.select(holds, c, x) for c, x in zip(corrected, values["L_glossy"])]
         for k, part in sun.items():
             values[k] = [a + b for a, b in zip(values[k], part)]
         filtered = {k: mi.Vector3f(*values[k]) for k in BUFFER_BANDS}
+        # The composite's coverage: the pooled one where each kind it needs has values.
+        complete = ((cover == 0) | filled["real"]) & ((cover == 1) | filled["virtual"])
+        filtered["M"] = dr.select(complete, cover, m)
         dr.eval(filtered)
         return filtered, sig_px
 
@@ -692,18 +757,23 @@ class AxisAlignedFilter:
         """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels
         ``lanes``; ``names[i]`` uses the kernel ``kernels[i]`` = (1 / (2 sigma^2) in m^-2, normal
         falloff f), per pixel or constant, its neighbours read as shared-exponent colours scaled
-        by ``scale``. ``surface``: the depth along the ray (m) on this kind's surface, 0 where
-        the pixel holds no sample of it, and the normal (``pack_surface``); ``step_m``: the
-        centre's pixel footprint (m); ``placement``: (whether each pixel is a centre, its
-        lane in ``lanes``, or None where ``lanes`` are all the pixels).
+        by ``scale``. ``surface``: the depth along the ray (m) on this kind's surface (0 where
+        the pixel is neither a centre nor holds a sample of the kind, doubled at a centre that
+        holds none) and the normal (``pack_surface``); ``step_m``: the centre's pixel
+        footprint (m); ``placement``: (whether each pixel is a centre, whether it holds
+        samples of the kind, its lane in ``lanes`` or None where ``lanes`` are all the
+        pixels). Returns (the buffers with the centres' results, whether each pixel is a
+        centre that some neighbour's samples reached).
         The world distance to a neighbour k pixels away is taken as sqrt((k step)^2 + dz^2),
         dz the depth difference: exact for a plane seen at any slant to first order, and it
-        spares gathering positions. Returns full-size arrays with the centres replaced, left
-        lazy: whatever reads them next (the other pass's packing) fuses the placement."""
+        spares gathering positions. The buffers are full-size arrays with the centres replaced,
+        left lazy: whatever reads them next (the other pass's packing) fuses the placement."""
         s = self.settings
         coord = lanes % grid.width if axis == 0 else lanes // grid.width
         extent, step = (grid.width, 1) if axis == 0 else (grid.height, grid.width)
+        centres, holds, slot = placement
         key_i, nrm_i = unpack_surface(dr.gather(mi.UInt32, surface, lanes))
+        key_i = dr.select(dr.gather(mi.Bool, holds, lanes), key_i, 0.5 * key_i)  # a centre to fill: doubled
         tolerance = s.depth_tolerance * dr.abs(key_i)
         # Buffers of one kernel (a pair) share its weight and weight sum: fewer loop variables
         # (each is a register in the loop).
@@ -749,14 +819,15 @@ class AxisAlignedFilter:
         size = first[-1] + 3 * len(members[-1]) + 1
         out = dr.while_loop((-taps, *(dr.zeros(mi.Float, n) for _ in range(size))), cond, body)[1:]
         means = {}
+        found = mi.Bool(True)
         for q, group in enumerate(members):
             wsum = out[first[q] + 3 * len(group)]
+            found &= wsum > 0
             for i, g in enumerate(group):
                 means[names[g]] = [dr.select(wsum > 0, out[first[q] + 3 * i + ch] / dr.maximum(wsum * scale, 1e-30),
                                              dr.gather(mi.Float, values[names[g]][ch], lanes)) for ch in range(3)]
-        dr.eval(means)  # the loop's one kernel
-        centres, slot = placement
+        dr.eval(means, found)  # the loop's one kernel
         result = dict(values)
         result.update({name: [dr.select(centres, c if slot is None else dr.gather(mi.Float, c, slot), x)
                               for c, x in zip(means[name], values[name])] for name in names})
-        return result
+        return result, centres & (found if slot is None else dr.gather(mi.Bool, found, slot))

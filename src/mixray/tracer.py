@@ -34,10 +34,12 @@ pixel tiles (``interleaved_strata``). Measured on the demo (24 seeds): per-pixel
 deviation of E_dir 0.75 -> 0.48, of E_ind 0.23 -> 0.21; composite RMSE at 16 spp 0.046 ->
 0.034, at 1024 spp 0.0050 -> 0.0047. The tile's joint stratification added no measurable
 gain over the per-pixel one (a 4 x 4 block mean falls by the same 4x as i.i.d. pixels).
-Where a primary sample sees a virtual surface, 16 more camera rays look up its albedo
-(``texture_samples``): <k_V> multiplies the filtered irradiance unfiltered, and its 4-sample
-estimate was the largest error left on a textured object (3 seeds, filtered composite RMSE:
-desk 0.00494 -> 0.00474, sun 0.00582 -> 0.00562, glossy, untextured, unchanged; +8 ms).
+Over the virtual objects' screen footprint, 16 more camera rays per pixel find the visible
+surface (``coverage_samples``): the albedo <k_V> and the coverage M are not filtered, and
+their 4-sample estimates were the largest errors left on a textured object and at
+silhouettes. 3 seeds, filtered composite RMSE: k_V alone desk 0.00494 -> 0.00474, sun
+0.00582 -> 0.00562 (glossy, untextured, unchanged); with the coverage (the filter fills a
+kind only these rays saw) desk 0.00462, glossy 0.00458 -> 0.00454, sun 0.00547; +13-15 ms.
 """
 
 from __future__ import annotations
@@ -46,16 +48,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .buffers import accumulate
+from .buffers import COVERAGE_SAMPLES, accumulate
 from .capture import camera_rays
 from .envmap import LUMINANCE
 
 SEED_PRIMARY = 0x5EED_0001
 SEED_SECONDARY = 0x5EED_0002
 SEED_STRATA = 0x5EED_0003
-SEED_TEXTURE = 0x5EED_0004
+SEED_COVERAGE = 0x5EED_0004
 TILE_PX = 4  # interleaved sampling: a 4 x 4 pixel tile splits each stratum 16 ways
-TEXTURE_SAMPLES = 16  # camera rays per pixel for the virtual albedo <k_V> (texture_samples)
 
 
 @dataclass
@@ -179,37 +180,48 @@ def trace_primary(realmap, virtual, settings: TraceSettings):
     return prim
 
 
-def texture_samples(realmap, virtual, prim, settings: TraceSettings):
-    """Per pixel, the sum of the virtual albedo k_d over ``TEXTURE_SAMPLES`` more camera
-    rays (stratified over the pixel) and how many of them see a virtual surface, traced only
-    for pixels where a primary sample saw one (0 elsewhere).
+def coverage_samples(realmap, virtual, settings: TraceSettings) -> dict:
+    """``COVERAGE_SAMPLES`` more camera rays (stratified over the pixel) at every pixel of
+    the virtual objects' screen footprint (``VirtualScene.screen_footprint``): per pixel,
+    the sums over them of ``virtual`` (rays that see a virtual surface), ``k_d`` (its
+    albedo), ``position_v`` / ``normal_v`` and ``position_r`` / ``normal_r`` (world metres /
+    unit, each kind's surface), and ``traced`` (1 where they were cast; all 0 elsewhere).
 
     Why: the composite factors <k_V E_v> into <k_V> <E_v> (supplementary, line 27's
-    remark), and <k_V> is not filtered: from the 4 primary samples alone a texture's
-    sub-pixel detail was the largest error left on virtual pixels (desk: the converged k_V in
-    its place took the filtered composite's MSE from 24.3e-6 to 21.6e-6). These rays only
-    look up the texture, at about 2 % of the pixels."""
+    remark), and neither <k_V> nor the coverage M is filtered. From the 4 primary samples
+    alone a texture's sub-pixel detail was the largest error left on a textured object
+    (desk: the converged k_V in its place took the filtered composite's MSE from 24.3e-6 to
+    21.6e-6), and M's the largest at silhouettes. These rays only find the visible
+    surface; the pixels are chosen from the geometry, not from any sample, so the pooled
+    estimates stay unbiased."""
     import drjit as dr
     import mitsuba as mi
 
     n_pixels = realmap.width * realmap.height
-    k_sum, count = dr.zeros(mi.Color3f, n_pixels), dr.zeros(mi.Float, n_pixels)
-    sees_virtual = dr.block_sum(mi.Float(~prim["is_real"]), settings.aa) > 0
-    pixels = dr.compress(sees_virtual)
-    if dr.width(pixels) == 0:
-        return k_sum, count
-    n_lanes = dr.width(pixels) * TEXTURE_SAMPLES
+    footprint = virtual.screen_footprint(realmap.intr, realmap.cam_to_world, realmap.shape_hw).ravel()
+    out = {k: dr.zeros(t, n_pixels) for k, t in (("virtual", mi.Float), ("traced", mi.Float), ("k_d", mi.Color3f),
+                                                  ("position_v", mi.Point3f), ("normal_v", mi.Vector3f),
+                                                  ("position_r", mi.Point3f), ("normal_r", mi.Vector3f))}
+    if virtual.empty or not footprint.any():
+        return out
+    pixels = mi.UInt32(np.flatnonzero(footprint).astype(np.uint32))
+    n_lanes = dr.width(pixels) * COVERAGE_SAMPLES
     lane = dr.arange(mi.UInt32, n_lanes)
-    pixel = dr.gather(mi.UInt32, pixels, lane // TEXTURE_SAMPLES)
-    rng = _rng(n_lanes, settings.seed, SEED_TEXTURE)
-    px, py = subpixel_positions(pixel, lane % TEXTURE_SAMPLES, TEXTURE_SAMPLES, realmap.width, rng)
-    _, si, is_real, _ = visible_surface(realmap, virtual, pixel, px, py)
+    pixel = dr.gather(mi.UInt32, pixels, lane // COVERAGE_SAMPLES)
+    rng = _rng(n_lanes, settings.seed, SEED_COVERAGE)
+    px, py = subpixel_positions(pixel, lane % COVERAGE_SAMPLES, COVERAGE_SAMPLES, realmap.width, rng)
+    ray, si, is_real, (_, pos_r, n_r) = visible_surface(realmap, virtual, pixel, px, py)
     virt = ~is_real & si.is_valid()
-    k_d = virtual.material(si, virt)[0]
-    dr.eval(k_d, virt)  # one kernel for both sums, not a ray cast for each
-    dr.scatter(k_sum, dr.block_sum(k_d, TEXTURE_SAMPLES), pixels)
-    dr.scatter(count, dr.block_sum(mi.Float(virt), TEXTURE_SAMPLES), pixels)
-    return k_sum, count
+    n_v = si.sh_frame.n
+    w_v, w_r = mi.Float(virt), mi.Float(~virt)
+    lanes = {"virtual": w_v, "traced": dr.full(mi.Float, 1.0 / COVERAGE_SAMPLES, n_lanes),
+             "k_d": virtual.material(si, virt)[0],
+             "position_v": si.p * w_v, "normal_v": dr.select(dr.dot(n_v, ray.d) > 0, -n_v, n_v) * w_v,
+             "position_r": pos_r * w_r, "normal_r": n_r * w_r}
+    dr.eval(lanes)  # one kernel for all sums, not a ray cast for each
+    for k, v in lanes.items():
+        dr.scatter(out[k], type(out[k])(dr.block_sum(v, COVERAGE_SAMPLES)), pixels)
+    return out
 
 
 def phong_lobe(wo, n, wi, exponent):
@@ -441,5 +453,5 @@ def trace(realmap, virtual, env, cam_radiance, settings: TraceSettings, glossy_m
     prim = trace_primary(realmap, virtual, settings)
     prim["lobe_expected"] = expected_lobe_radiance(prim, glossy_maps or {})
     lanes = trace_secondary(prim, realmap, virtual, env, cam_radiance, settings, bright_luminance)
-    texture = texture_samples(realmap, virtual, prim, settings)
-    return accumulate(prim, lanes, settings.aa, settings.secondary, texture)
+    coverage = coverage_samples(realmap, virtual, settings)
+    return accumulate(prim, lanes, settings.aa, settings.secondary, coverage)

@@ -119,6 +119,29 @@ class VirtualScene:
     def empty(self) -> bool:
         return not self.objects
 
+    def screen_footprint(self, intr, cam_to_world: np.ndarray, shape_hw) -> np.ndarray:
+        """Pixels (H x W bool) that a virtual surface may cover: the union of the objects'
+        world bounding boxes projected to the image, one pixel wider on every side; all
+        pixels where a box reaches behind the camera. It depends on the geometry alone, not
+        on any sample, so what is estimated over it stays unbiased."""
+        h, w = shape_hw
+        mask = np.zeros((h, w), bool)
+        world_to_cam = np.linalg.inv(cam_to_world)
+        for shape in self.scene.shapes():
+            box = shape.bbox()
+            lo, hi = np.array(box.min, float), np.array(box.max, float)
+            corners = np.array([[(lo, hi)[i >> k & 1][k] for k in range(3)] for i in range(8)])
+            cam = corners @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+            if (cam[:, 2] <= 1e-6).any():
+                mask[:] = True
+                break
+            u = intr.fx * cam[:, 0] / cam[:, 2] + intr.cx
+            v = intr.fy * cam[:, 1] / cam[:, 2] + intr.cy
+            c0, c1 = int(np.floor(u.min())) - 1, int(np.ceil(u.max())) + 1  # pixel centres are integers
+            r0, r1 = int(np.floor(v.min())) - 1, int(np.ceil(v.max())) + 1
+            mask[max(r0, 0):max(min(r1 + 1, h), 0), max(c0, 0):max(min(c1 + 1, w), 0)] = True
+        return mask
+
     def intersect(self, ray, active):
         """trace_primary_ray_optix / trace_optix_iray: full surface interaction."""
         return self.scene.ray_intersect(ray, active=active)
