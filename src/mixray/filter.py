@@ -60,7 +60,10 @@ the normals of standard deviation k / B_n, B_n the quantity's band as a function
 normal's direction (``normal_bands``): Bf for the indirect buffers, with k = 1.0 (k = 0.3:
 desk 0.0052, sun 0.0080; 0.5: 0.0051, 0.0079; 1.0: 0.0051, 0.0079; 3.0: 0.0051, 0.0079, so
 the bound overstates how the bounce light turns with the normal); Brho for the glossy lobe
-with k = 0.7 (glossy 0.0097 -> 0.0082 before MIS; k = 0.3: 0.0107); none for the
+with k = 0.5 (glossy 0.0097 -> 0.0082 before MIS, at k = 0.7; with the control variate and
+the coverage samples k = 0.2 / 0.3 / 0.4 / 0.5 / 0.7 / 1.0 / 1.4 measured 0.00454 / 0.00449 /
+0.00447 / 0.00447 / 0.00454 / 0.00477 / 0.00520: a wider one trades the lobe's noise for
+more bias than it had); none for the
 demodulated direct buffers. Two separable screen-space passes (rows, then columns). A
 neighbour counts only if it holds samples of the quantity's kind (real where M > 0, virtual
 where M < 1) and, on that kind's surface (the ``position_r`` / ``normal_r`` or ``_v``
@@ -136,7 +139,7 @@ class FilterSettings:
     radius_in_sigmas: float = 2.0
     normal_cos: float = math.cos(math.radians(20.0))
     normal_width: float = 1.0  # k: the normal kernel's standard deviation is k / B_n (rad)
-    normal_width_glossy: float = 0.7
+    normal_width_glossy: float = 0.5
     depth_tolerance: float = 0.05  # relative
     bf: float = 2.0  # clamped cosine, flatland.bf_cosine()
 
