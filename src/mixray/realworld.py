@@ -6,9 +6,15 @@ From one frame (the single-frame path; sequences fuse their frames instead, see 
 2. edge-preserving smoothing: a bilateral filter on z-depth whose range sigma follows the
    Kinect's depth noise, sigma_z(z) = 2 mm + 6 mm * z^2 (z in metres), so depth steps
    between objects (centimetres and more) survive while sensor noise is averaged out;
-3. normals from the smoothed depth: cross product of central differences over +-3 pixels
+3. normals from the smoothed depth: cross product of central differences over +-10 pixels
    of the back-projected points (one-sided where one side crosses a depth edge), oriented
-   towards the camera (``normals_from_points``).
+   towards the camera (``normals_from_points``). The depth sensor's quantisation makes the
+   normal field wobble: on the demo frame the median angle between normals 4 pixels apart
+   is 8.4 / 5.8 / 4.7 degrees at +-3 / 6 / 10 pixels (95th percentile, the real edges, 50
+   degrees at all three). The wobble is in the converged answer too, where the filter
+   averages it away as bias: filtered 16 spp / unfiltered 1024 spp, each against its own
+   4096-spp reference, glossy scene 1.17 / 1.075 / 1.055, desk 1.00 / 0.92 (+-6); against the
+   path-traced truth (exact depth) +-10 changes no figure by more than 0.0001.
 
 Screen-space marching (``march``): the ray is stepped in world space at distances
 ``t_k = t_start * growth^k`` (defaults 3 cm, x1.35, 20 steps: up to ~12 m, each step 35 %
@@ -96,7 +102,7 @@ def backproject(depth_m: np.ndarray, intr) -> np.ndarray:
     return np.stack([(u - intr.cx) / intr.fx * depth_m, (v - intr.cy) / intr.fy * depth_m, depth_m], axis=-1)
 
 
-NORMAL_BASELINE_PX = 3
+NORMAL_BASELINE_PX = 10
 
 
 def normals_from_points(points: np.ndarray, baseline: int = NORMAL_BASELINE_PX) -> np.ndarray:
