@@ -27,12 +27,13 @@ def sphere(center, radius, albedo=(0.0, 0.0, 0.0)):
                          Material(albedo=albedo), name="sphere")
 
 
-def rectangle(center, half_size, albedo=(0.8, 0.8, 0.8), rotate=(0, 0, 0)):
+def rectangle(center, half_size, albedo=(0.8, 0.8, 0.8), rotate=(0, 0, 0), texture=None):
     """Mitsuba rectangle [-1, 1]^2 (normal +z) scaled and placed in the world."""
     from mixray.virtual import object_transform
 
     to_world = object_transform(center, rotate, [half_size[0], half_size[1], 1.0])
-    return VirtualObject({"type": "rectangle", "to_world": to_world}, Material(albedo=albedo), name="rectangle")
+    return VirtualObject({"type": "rectangle", "to_world": to_world}, Material(albedo=albedo, texture=texture),
+                         name="rectangle")
 
 
 def mean_and_tolerance(values):
@@ -143,7 +144,7 @@ def test_coverage_pools_primary_and_coverage_samples_without_bias():
     """A virtual quad's edge 0.3 pixels right of a column's centre: the column is 80 % real.
     M (4 primary samples) and the pooled coverage (+16) are both unbiased; the pooled one's
     spread is what its strata predict, a tenth of M's variance."""
-    from mixray.buffers import COVERAGE_SAMPLES
+    from mixray.tracer import COVERAGE_SAMPLES
 
     intr = Intrinsics(40.0, 40.0, 20.0, 15.0)
     capture = plane_capture([0, 0, 3.0], [0, 0, -1], intr, 40, 30)
@@ -271,7 +272,7 @@ def test_virtual_albedo_averages_coverage_samples_over_the_pixel(tmp_path):
     average over the pixel, with the spread of the 4 primary plus 16 coverage samples."""
     import imageio.v3 as iio
 
-    from mixray.buffers import COVERAGE_SAMPLES
+    from mixray.tracer import COVERAGE_SAMPLES
 
     texels = 256  # 3.2 texels per pixel: the bilinear ramp is a third of a pixel wide
     texture = np.zeros((8, texels, 3), np.uint8)
@@ -282,8 +283,7 @@ def test_virtual_albedo_averages_coverage_samples_over_the_pixel(tmp_path):
     z, edge_col, edge_frac = 1.0, 23, 0.3  # the edge 0.3 pixels right of column 23's centre
     x_edge = (edge_col + edge_frac - intr.cx) / intr.fx * z
     # Facing the camera (rotated about y), so u = (1 - (x - x_edge)) / 2: white left of the edge.
-    quad = VirtualObject({"type": "rectangle", "to_world": _quad_to_world(x_edge, z)},
-                         Material(texture=str(tmp_path / "edge.png")), name="edge")
+    quad = rectangle([x_edge, 0.0, z], (1.0, 1.0), rotate=(0, 180, 0), texture=str(tmp_path / "edge.png"))
     r = Renderer(Scene(capture, constant_environment(), [quad], TraceSettings(aa=4, secondary=1)))
     rows = slice(5, 25)
     k = np.array([r.render(seed=s, filtered=False).buffers["k_V"][rows, edge_col, 0] for s in range(16)])
@@ -309,10 +309,3 @@ def test_virtual_albedo_averages_coverage_samples_over_the_pixel(tmp_path):
     # 320 draws: the sample variance's standard error is ~8 % (1.5x for these
     # non-Gaussian draws); 4 of them either side.
     assert 0.5 * pooled_var < k.var(ddof=1) < 1.5 * pooled_var < 0.25 * primary_var
-
-
-def _quad_to_world(x_edge, z):
-    """A 2 x 2 m rectangle facing -z (towards the camera) whose centre column is x_edge."""
-    from mixray.virtual import object_transform
-
-    return object_transform([x_edge, 0.0, z], (0, 180, 0), [1.0, 1.0, 1.0])

@@ -54,10 +54,6 @@ BUFFER_DOCS = {
     "lambda_ind_r_max": "max over indirect rays of cos^2(theta) / hit distance, real surfaces (1 / m)",
 }
 
-# What ``tracer.coverage_samples`` sums per pixel.
-COVERAGE_KEYS = ("virtual", "traced", "k_d", "position_v", "normal_v", "position_r", "normal_r")
-COVERAGE_SAMPLES = 16  # more camera rays per pixel for <k_V> and the coverage near virtual objects
-
 IRRADIANCE_BUFFERS = ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv", "E_dir_v", "E_ind_v", "L_glossy")
 
 
@@ -76,7 +72,7 @@ def to_numpy_buffers(buffers: dict, shape_hw) -> dict[str, np.ndarray]:
     return {k: to_numpy(v, shape_hw) for k, v in buffers.items()}
 
 
-def accumulate(prim, lanes, aa: int, secondary: int, coverage: dict | None = None) -> dict:
+def accumulate(prim, lanes, aa: int, secondary: int, coverage: dict) -> dict:
     """Reduce per-lane samples to per-pixel buffers (see module docstring): Dr.Jit arrays,
     one lane per pixel in row-major order, left on the device for the filter stage.
     ``coverage``: per pixel sums over further camera rays (``tracer.coverage_samples``),
@@ -119,12 +115,11 @@ def accumulate(prim, lanes, aa: int, secondary: int, coverage: dict | None = Non
     ones = pw_real + pw_virt
     n_virt_primary = dr.block_sum(pw_virt, aa)
     n_real_primary = aa - n_virt_primary
-    more = coverage if coverage is not None else {k: 0.0 for k in COVERAGE_KEYS}
-    n_virt_more = more["virtual"]
-    n_real_more = more["traced"] * COVERAGE_SAMPLES - n_virt_more
+    n_virt_more = coverage["virtual"]
+    n_real_more = coverage["rays"] - n_virt_more
     # Over the primary and the coverage samples together.
-    out["coverage"] = (n_real_primary + n_real_more) / (aa + more["traced"] * COVERAGE_SAMPLES)
-    out["k_V"] = (dr.block_sum(prim["k_d"] * pw_virt, aa) + more["k_d"]) / dr.maximum(n_virt_primary + n_virt_more, 1.0)
+    out["coverage"] = (n_real_primary + n_real_more) / (aa + coverage["rays"])
+    out["k_V"] = (dr.block_sum(prim["k_d"] * pw_virt, aa) + coverage["k_d"]) / dr.maximum(n_virt_primary + n_virt_more, 1.0)
     out["phong_exponent"] = dr.block_sum(dr.select(prim["glossy"], prim["exponent"], 0.0) * pw_virt, aa) / dr.maximum(n_virt_primary, 1.0)
     out["L_glossy_expected"] = dr.block_sum(prim["lobe_expected"] * pw_virt, aa) / dr.maximum(n_virt_primary, 1.0)
     out["position"] = dr.block_sum(prim["pos"] * ones, aa) / aa
@@ -135,9 +130,9 @@ def accumulate(prim, lanes, aa: int, secondary: int, coverage: dict | None = Non
     for suffix, weight, count, more_count in (("r", pw_real, n_real_primary, n_real_more),
                                               ("v", pw_virt, n_virt_primary, n_virt_more)):
         mine = count > 0
-        position = dr.select(mine, dr.block_sum(prim["pos"] * weight, aa), more[f"position_{suffix}"])
+        position = dr.select(mine, dr.block_sum(prim["pos"] * weight, aa), coverage[f"position_{suffix}"])
         out[f"position_{suffix}"] = position / dr.maximum(dr.select(mine, count, more_count), 1.0)
-        kind_normal = dr.select(mine, dr.block_sum(prim["n"] * weight, aa), more[f"normal_{suffix}"])
+        kind_normal = dr.select(mine, dr.block_sum(prim["n"] * weight, aa), coverage[f"normal_{suffix}"])
         out[f"normal_{suffix}"] = kind_normal / dr.maximum(dr.norm(kind_normal), 1e-12)
     dr.eval(out)
     return out

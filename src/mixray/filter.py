@@ -468,6 +468,24 @@ def normal_bands(settings: FilterSettings, brho) -> dict:
 OCTAHEDRAL_BITS = 8
 
 
+def centre_surface(surface, holds, lanes):
+    """(depth along the ray in m, unit normal) of the centres ``lanes``, read from the
+    passes' ``surface`` words, where a centre that holds no sample of the kind (``holds``)
+    carries its depth doubled, so that as a neighbour it fails the depth test."""
+    key, nrm = unpack_surface(dr.gather(mi.UInt32, surface, lanes))
+    return dr.select(dr.gather(mi.Bool, holds, lanes), key, 0.5 * key), nrm
+
+
+def same_surface(surface, j, key_i, nrm_i, tolerance, normal_cos: float):
+    """Whether neighbour ``j`` lies on the centre's surface (depth within ``tolerance``, m,
+    normal within the angle of ``normal_cos``), with its depth difference (m) and the
+    cosine between the normals."""
+    key_j, nrm_j = unpack_surface(dr.gather(mi.UInt32, surface, j))
+    dz = dr.abs(key_j - key_i)
+    cos_ij = dr.dot(nrm_j, nrm_i)
+    return (dz <= tolerance) & (cos_ij >= normal_cos), dz, cos_ij
+
+
 def fill_from_neighbours(grid: PixelGrid, surface, holds, lanes, arrays: list, settings: FilterSettings,
                          radius: int = 2):
     """For the pixels ``lanes``, the mean of each of ``arrays`` (per-pixel mi.Float) over the
@@ -476,18 +494,15 @@ def fill_from_neighbours(grid: PixelGrid, surface, holds, lanes, arrays: list, s
     within the normal angle); and whether any did."""
     side = 2 * radius + 1
     row, col = mi.Int32(lanes // grid.width), mi.Int32(lanes % grid.width)
-    key_i, nrm_i = unpack_surface(dr.gather(mi.UInt32, surface, lanes))
-    key_i = 0.5 * key_i  # a centre without samples carries its depth doubled
+    key_i, nrm_i = centre_surface(surface, holds, lanes)
     tolerance = settings.depth_tolerance * key_i
 
     def body(k, count, *sums):
         r, c = row + k // side - radius, col + k % side - radius
         inside = (r >= 0) & (r < grid.height) & (c >= 0) & (c < grid.width)
         j = mi.UInt32(dr.select(inside, r * grid.width + c, 0))
-        key_j, nrm_j = unpack_surface(dr.gather(mi.UInt32, surface, j))
-        ok = inside & dr.gather(mi.Bool, holds, j) & (dr.abs(key_j - key_i) <= tolerance)
-        ok &= dr.dot(nrm_i, nrm_j) >= settings.normal_cos
-        w = dr.select(ok, 1.0, 0.0)
+        on_surface, _, _ = same_surface(surface, j, key_i, nrm_i, tolerance, settings.normal_cos)
+        w = dr.select(inside & dr.gather(mi.Bool, holds, j) & on_surface, 1.0, 0.0)
         return (k + 1, count + w, *(x + w * dr.gather(mi.Float, a, j) for x, a in zip(sums, arrays)))
 
     n = dr.width(lanes)
@@ -661,17 +676,16 @@ class AxisAlignedFilter:
             dense = dr.width(lanes) > DENSE_ABOVE * dr.width(holds)
             if dense:
                 lanes = dr.arange(mi.UInt32, dr.width(holds))
-            # The neighbour's depth along its ray (m), 0 where it holds no sample of this kind
-            # (it then fails the depth test), and its normal, packed in one word.
-            # A centre without samples of its own carries its depth doubled: as a neighbour it
-            # then fails the depth test.
+            # Each pixel's depth along its ray (m) and normal, packed in one word: 0 where it is
+            # neither a centre nor holds a sample of this kind, doubled at a centre that holds
+            # none (``centre_surface``); either fails the neighbours' depth test.
             depth = dr.norm(inputs[f"position_{suffix}"] - cam)
             surface = pack_surface(dr.select(holds, depth, dr.select(centres, 2.0 * depth, 0.0)), inputs[f"normal_{suffix}"])
             sigma = dr.gather(mi.Float, functools.reduce(dr.maximum, [sig_px[k] for k in names]), lanes)
             taps = mi.Int32(dr.minimum(dr.ceil(s.radius_in_sigmas * sigma), s.max_radius_px))
             kernels = [(inv2var[k], falloff[k]) for k in names]
             centre = mi.Int32(lanes)
-            slot = None  # each holding pixel's lane in ``lanes``; None: the pixel's own
+            slot = None  # each centre's lane in ``lanes``; None: the pixel's own
             if not dense:
                 slot = dr.zeros(mi.UInt32, dr.width(holds))
                 dr.scatter(slot, dr.arange(mi.UInt32, dr.width(lanes)), lanes)
@@ -775,8 +789,7 @@ class AxisAlignedFilter:
         coord = lanes % grid.width if axis == 0 else lanes // grid.width
         extent, step = (grid.width, 1) if axis == 0 else (grid.height, grid.width)
         centres, holds, slot = placement
-        key_i, nrm_i = unpack_surface(dr.gather(mi.UInt32, surface, lanes))
-        key_i = dr.select(dr.gather(mi.Bool, holds, lanes), key_i, 0.5 * key_i)  # a centre to fill: doubled
+        key_i, nrm_i = centre_surface(surface, holds, lanes)
         tolerance = s.depth_tolerance * dr.abs(key_i)
         # Buffers of one kernel (a pair) share its weight and weight sum: fewer loop variables
         # (each is a register in the loop).
@@ -800,11 +813,9 @@ class AxisAlignedFilter:
             j = mi.UInt32(dr.select(inside, lanes + k * step, lanes))
             # Unmasked gathers (7 % faster than masked): j is always in range, and a weight of
             # 0 cancels whatever a rejected neighbour holds (finite values).
-            key_j, nrm_j = unpack_surface(dr.gather(mi.UInt32, surface, j))
-            dz = dr.abs(key_j - key_i)
-            ok = inside & (dz <= tolerance)  # holds this kind (key 0 fails), depth within tolerance
-            cos_ij = dr.dot(nrm_j, nrm_i)
-            ok &= cos_ij >= s.normal_cos
+            # A neighbour that holds no sample of this kind (key 0 or doubled) fails the depth test.
+            on_surface, dz, cos_ij = same_surface(surface, j, key_i, nrm_i, tolerance, s.normal_cos)
+            ok = inside & on_surface
             lateral = mi.Float(k) * step_m
             d2 = lateral * lateral + dz * dz
             turn = 1.0 - cos_ij

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .buffers import COVERAGE_SAMPLES, accumulate
+from .buffers import accumulate
 from .capture import camera_rays
 from .envmap import LUMINANCE
 
@@ -56,6 +56,7 @@ SEED_PRIMARY = 0x5EED_0001
 SEED_SECONDARY = 0x5EED_0002
 SEED_STRATA = 0x5EED_0003
 SEED_COVERAGE = 0x5EED_0004
+COVERAGE_SAMPLES = 16  # more camera rays per pixel for <k_V> and the coverage near virtual objects
 TILE_PX = 4  # interleaved sampling: a 4 x 4 pixel tile splits each stratum 16 ways
 
 
@@ -137,6 +138,13 @@ def subpixel_positions(pixel, sub, aa: int, width: int, rng):
     return px, py
 
 
+def facing(n, d):
+    """Normal ``n`` turned against the ray direction ``d``: virtual surfaces are two-sided."""
+    import drjit as dr
+
+    return dr.select(dr.dot(n, d) > 0, -n, n)
+
+
 def visible_surface(realmap, virtual, pixel, px, py):
     """Lines 4-6 for camera rays through (px, py) of ``pixel``: the ray, its virtual hit,
     whether the real surface is nearer (also where no virtual surface was hit) and the real
@@ -165,8 +173,7 @@ def trace_primary(realmap, virtual, settings: TraceSettings):
     px, py = subpixel_positions(pixel, lane % settings.aa, settings.aa, realmap.width, rng)
     ray, si, is_real, (depth_r, pos_r, n_r) = visible_surface(realmap, virtual, pixel, px, py)
 
-    n_v = si.sh_frame.n
-    n_v = dr.select(dr.dot(n_v, ray.d) > 0, -n_v, n_v)  # two-sided virtual surfaces
+    n_v = facing(si.sh_frame.n, ray.d)
     k_d, k_s, exponent, glossy = virtual.material(si, ~is_real & si.is_valid())
     prim = dict(
         is_real=is_real,
@@ -185,7 +192,7 @@ def coverage_samples(realmap, virtual, settings: TraceSettings) -> dict:
     the virtual objects' screen footprint (``VirtualScene.screen_footprint``): per pixel,
     the sums over them of ``virtual`` (rays that see a virtual surface), ``k_d`` (its
     albedo), ``position_v`` / ``normal_v`` and ``position_r`` / ``normal_r`` (world metres /
-    unit, each kind's surface), and ``traced`` (1 where they were cast; all 0 elsewhere).
+    unit, each kind's surface), and ``rays``, how many were cast (0 outside the footprint).
 
     Why: the composite factors <k_V E_v> into <k_V> <E_v> (supplementary, line 27's
     remark), and neither <k_V> nor the coverage M is filtered. From the 4 primary samples
@@ -199,7 +206,7 @@ def coverage_samples(realmap, virtual, settings: TraceSettings) -> dict:
 
     n_pixels = realmap.width * realmap.height
     footprint = virtual.screen_footprint(realmap.intr, realmap.cam_to_world, realmap.shape_hw).ravel()
-    out = {k: dr.zeros(t, n_pixels) for k, t in (("virtual", mi.Float), ("traced", mi.Float), ("k_d", mi.Color3f),
+    out = {k: dr.zeros(t, n_pixels) for k, t in (("virtual", mi.Float), ("rays", mi.Float), ("k_d", mi.Color3f),
                                                   ("position_v", mi.Point3f), ("normal_v", mi.Vector3f),
                                                   ("position_r", mi.Point3f), ("normal_r", mi.Vector3f))}
     if virtual.empty or not footprint.any():
@@ -212,11 +219,9 @@ def coverage_samples(realmap, virtual, settings: TraceSettings) -> dict:
     px, py = subpixel_positions(pixel, lane % COVERAGE_SAMPLES, COVERAGE_SAMPLES, realmap.width, rng)
     ray, si, is_real, (_, pos_r, n_r) = visible_surface(realmap, virtual, pixel, px, py)
     virt = ~is_real & si.is_valid()
-    n_v = si.sh_frame.n
     w_v, w_r = mi.Float(virt), mi.Float(~virt)
-    lanes = {"virtual": w_v, "traced": dr.full(mi.Float, 1.0 / COVERAGE_SAMPLES, n_lanes),
-             "k_d": virtual.material(si, virt)[0],
-             "position_v": si.p * w_v, "normal_v": dr.select(dr.dot(n_v, ray.d) > 0, -n_v, n_v) * w_v,
+    lanes = {"virtual": w_v, "rays": dr.full(mi.Float, 1.0, n_lanes), "k_d": virtual.material(si, virt)[0],
+             "position_v": si.p * w_v, "normal_v": facing(si.sh_frame.n, ray.d) * w_v,
              "position_r": pos_r * w_r, "normal_r": n_r * w_r}
     dr.eval(lanes)  # one kernel for all sums, not a ray cast for each
     for k, v in lanes.items():
@@ -413,8 +418,7 @@ def shade_virtual_hit(ray, realmap, virtual, env_sample):
 
     si = virtual.intersect(ray, mi.Bool(True))
     hit = si.is_valid()
-    n = si.sh_frame.n
-    n = dr.select(dr.dot(n, ray.d) > 0, -n, n)
+    n = facing(si.sh_frame.n, ray.d)
     k_d, _, _, _ = virtual.material(si, hit)
     d_env, l_env, pdf_env = env_sample
     cos_env = dr.dot(n, d_env)
