@@ -30,6 +30,10 @@ def texel_solid_angle(row: int) -> float:
     return float(np.sin(np.pi * (row + 0.5) / H) * (2 * np.pi / W) * (np.pi / H))
 
 
+SUN_POWER = SUN * texel_solid_angle(SUN_TEXEL[0])  # the sun texel's L dOmega
+P_SUN = SUN_POWER / (SUN_POWER + SKY * 4 * np.pi)  # its share of the map's power
+
+
 def test_the_sun_is_found_and_soft_maps_have_none():
     env = sun_environment()
     tau = bright_threshold(env.radiance)
@@ -49,17 +53,15 @@ def test_split_table_gives_the_sun_whole_strata_and_stays_unbiased():
     table = sampler.table(bright_luminance=tau, strata=16)
     _, radiance, pdf = table.to_numpy()
     lum = radiance @ LUMINANCE
-    p_sun = SUN * texel_solid_angle(SUN_TEXEL[0]) / (SUN * texel_solid_angle(SUN_TEXEL[0]) + SKY * 4 * np.pi)
-    n_sun = table.size * round(p_sun * 16) // 16
+    n_sun = table.size * round(P_SUN * 16) // 16
     # The first round(P_sun 16) / 16 of the entries are the sun, the rest none of it: a pixel's
     # 16 strata hold a fixed number of sun samples.
     assert np.all(lum[:n_sun] >= tau) and np.all(lum[n_sun:] < tau)
     # Each entry's pdf is the mixture's, so the table's mean of L / pdf is the map's power
     # (the sun's entries exactly; the sky's up to its sin(theta) within a texel, the
     # quadrature error of 4096 draws: 1 % is 10 standard errors of the sky's part).
-    power = SUN * texel_solid_angle(SUN_TEXEL[0]) + SKY * 4 * np.pi
-    assert np.mean(lum / pdf) == pytest.approx(power, rel=0.01)
-    assert np.mean(lum[:n_sun] / pdf[:n_sun]) * n_sun / table.size == pytest.approx(SUN * texel_solid_angle(SUN_TEXEL[0]), rel=1e-3)
+    assert np.mean(lum / pdf) == pytest.approx(SUN_POWER + SKY * 4 * np.pi, rel=0.01)
+    assert np.mean(lum[:n_sun] / pdf[:n_sun]) * n_sun / table.size == pytest.approx(SUN_POWER, rel=1e-3)
     # MIS reads the same density back along each entry's direction.
     import drjit as dr
 
@@ -91,8 +93,7 @@ def test_sun_irradiance_of_an_unoccluded_floor_has_no_count_noise(sunny_floor):
     _, radiance, _ = r.table.to_numpy()
     entry = np.minimum((np.asarray(u_env) * r.table.size).astype(int), r.table.size - 1)
     sun_samples = (radiance @ LUMINANCE >= r.bright_luminance)[entry].reshape(-1, 16).sum(axis=1)
-    p_sun = SUN * texel_solid_angle(SUN_TEXEL[0]) / (SUN * texel_solid_angle(SUN_TEXEL[0]) + SKY * 4 * np.pi)
-    assert np.all(sun_samples == round(p_sun * 16))
+    assert np.all(sun_samples == round(P_SUN * 16))
     # So E_sun has no count noise: what is left is the cosine and sin(theta) across the
     # 0.7-degree texel, +-0.6 %; a count off by one would be 1 / 5 = 20 %. (The bottom row
     # but one, 3 % of the pixels, has one shadow ray stopped by the screen-space march at
