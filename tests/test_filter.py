@@ -122,6 +122,48 @@ def test_the_filter_reads_the_tracers_buffers_where_they_are(plane_frame):
     assert all(np.array_equal(aovs_device[k], aovs_host[k]) for k in aovs_host)
 
 
+def test_blocks_of_pixels_per_lane_give_the_one_pixel_per_lane_result(monkeypatch):
+    """The passes filter PASS_BLOCK pixels a lane; each pixel's weights and sums are the
+    same, in the same order, as with one pixel a lane, so the result must not move, here on
+    an image whose sides are not multiples of the block, with a virtual region (the sparse
+    kind, blocks without centres skipped) and noisy values."""
+    import mixray.filter as filter_stage
+
+    intr = Intrinsics(60.0, 60.0, 31.0, 22.5)
+    capture = plane_capture([0, 0, 2.0], [0, 0, -1], intr, 62, 45)
+    r = Renderer(Scene(capture, constant_environment(), [], TraceSettings(aa=4, secondary=4)))
+    b = {k: v.copy() for k, v in r.render(seed=3, filtered=False).buffers.items()}
+    virtual = np.zeros(b["M"].shape, bool)
+    virtual[10:30, 35:50] = True
+    b["M"] = b["coverage"] = np.where(virtual, 0.0, 1.0).astype(np.float32)
+    for suffix in ("r", "v"):
+        b[f"position_{suffix}"], b[f"normal_{suffix}"] = b["position"], b["normal"]
+    rng = np.random.default_rng(7)
+    for k in BUFFER_BANDS:
+        b[k] = rng.uniform(0.5, 1.5, b[k].shape).astype(np.float32)
+    blocked, _ = run_filter(r, b)
+    monkeypatch.setattr(filter_stage, "PASS_BLOCK", 1)
+    single, _ = run_filter(r, b)
+    for k in AOV_BUFFERS:
+        assert np.allclose(blocked[k], single[k], rtol=1e-6, atol=0), k
+
+
+def test_fast_exp_is_exp_to_its_error_bound():
+    """The weights' exponential: relative error of its degree-4 polynomial (2.7e-6) plus the
+    fp32 rounding of x log2(e) (of the constant and of the product: 2 |x| 2^-24 at most),
+    and at most 2^-125 where 2^-126 underflows fp32's normals."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from mixray.filter import fast_exp
+
+    x = np.linspace(-87.0, 0.0, 100_001)
+    got = np.asarray(fast_exp(mi.Float(x.astype(np.float32))), np.float64)
+    want = np.exp(x.astype(np.float32).astype(np.float64))
+    assert np.all(np.abs(got / want - 1) <= 2.7e-6 + 2 * np.abs(x) * 2.0**-24 + 2.0**-23)
+    assert float(dr.max(fast_exp(mi.Float([-100.0, -1e30])))[0]) < 2.0**-125
+
+
 @pytest.mark.parametrize("size", [5, 9])
 def test_box_filter_is_the_mean_over_the_window(size):
     """PixelGrid.box against scipy's uniform filter (mode "nearest"): a prime size matches

@@ -320,9 +320,16 @@ class PixelGrid:
 
     def to_numpy(self, x) -> np.ndarray:
         """Inverse of ``to_drjit``."""
-        if dr.depth_v(x) > 1:
-            return np.asarray(dr.ravel(x), np.float32).reshape(self.height, self.width, 3)
-        return np.asarray(x, np.float32).reshape(self.height, self.width)
+        return self.to_numpy_all({"x": x})["x"]
+
+    def to_numpy_all(self, arrays: dict) -> dict:
+        """``to_numpy`` of each of ``arrays``, the 3-vectors interleaved in one kernel for all
+        (one each took 0.4 ms of the filter's ~55)."""
+        shapes = {k: (self.height, self.width, 3) if dr.depth_v(x) > 1 else (self.height, self.width)
+                  for k, x in arrays.items()}
+        flat = {k: dr.ravel(x) if dr.depth_v(x) > 1 else x for k, x in arrays.items()}
+        dr.eval(flat)
+        return {k: np.asarray(x, np.float32).reshape(shapes[k]) for k, x in flat.items()}
 
 
 CURVATURE_BASELINE_PX = 8
@@ -398,8 +405,6 @@ def by_nearest_exponent(exponent, per_exponent: dict, default):
 # The demodulators D(n) and G(r) are floored at this fraction of their largest value: a map
 # that is black on one side gives ~0 there, and the demodulated noise would be unbounded.
 DEMODULATION_FLOOR = 1e-3
-# A kind whose samples more than this share of the pixels hold is filtered over all pixels.
-DENSE_ABOVE = 0.5
 
 # The tracer buffers the band and filter stage reads (besides BUFFER_BANDS' values).
 SURFACE_BUFFERS = ("M", "position", "normal", "position_r", "normal_r", "position_v", "normal_v", "phong_exponent",
@@ -581,11 +586,44 @@ def pack_shared_exponent(rgb, scale):
     return q[0] | (q[1] << MANTISSA_BITS) | (q[2] << 2 * MANTISSA_BITS) | (mi.UInt32(e - EXPONENT_MIN) << 3 * MANTISSA_BITS)
 
 
-def unpack_shared_exponent(word) -> list:
-    """Inverse of ``pack_shared_exponent``: the three channels (mi.Float, still scaled)."""
+def unpack_shared_exponent_step(word):
+    """``pack_shared_exponent``'s word as (the step 2^(e - 9), its three mantissas), mi.Float:
+    channel = mantissa * step (still scaled). A weighted sum multiplies the weight by the step
+    once instead of each channel."""
     step = _power_of_two(mi.Int32(word >> 3 * MANTISSA_BITS) + (EXPONENT_MIN - MANTISSA_BITS))
     mask = 2**MANTISSA_BITS - 1
-    return [mi.Float((word >> (MANTISSA_BITS * i)) & mask) * step for i in range(3)]
+    return step, [mi.Float((word >> (MANTISSA_BITS * i)) & mask) for i in range(3)]
+
+
+def unpack_shared_exponent(word) -> list:
+    """Inverse of ``pack_shared_exponent``: the three channels (mi.Float, still scaled)."""
+    step, mantissas = unpack_shared_exponent_step(word)
+    return [m * step for m in mantissas]
+
+
+def _exp2_fraction_polynomial(degree: int = 4) -> list[float]:
+    """Coefficients (highest first) of the polynomial p(t) ~ 2^t on [0, 1] of least relative
+    error at Chebyshev nodes (max relative error 2.7e-6 at degree 4)."""
+    t = 0.5 - 0.5 * np.cos(np.pi * (np.arange(512) + 0.5) / 512)
+    design = np.vander(t, degree + 1) / np.exp2(t)[:, None]
+    return [float(c) for c in np.linalg.lstsq(design, np.ones_like(t), rcond=None)[0]]
+
+
+EXP2_FRACTION = _exp2_fraction_polynomial()
+
+
+def fast_exp(x):
+    """e^x (mi.Float) for the filter's weights, x <= 0, to a relative error of 2.7e-6 (the
+    polynomial) plus 2 |x| 2^-24 (fp32 rounding of log2(e) and of x log2(e)), and <= 2^-126
+    below e^-87: 2^n p(t) with x log2(e) = n + t, n = floor. Half the instructions of dr.exp
+    (no special cases): the old one-pixel-a-lane passes ran ~5 % faster with it."""
+    y = dr.maximum(x * (1.0 / math.log(2.0)), -126.0)
+    n = dr.floor(y)
+    t = y - n
+    p = EXP2_FRACTION[0]
+    for c in EXP2_FRACTION[1:]:
+        p = dr.fma(p, t, c)
+    return p * _power_of_two(mi.Int32(n))
 
 
 def _per_array(arrays: dict, fn) -> dict:
@@ -629,9 +667,13 @@ class AxisAlignedFilter:
         bands = pixel_bands(grid, inputs, self.camera_pos, self.settings, self.direct_band, self.env_band)
         angular = normal_bands(self.settings, inputs["brho"])
         filtered, sig_px = self.filter(grid, inputs, bands, angular)
-        aovs = {**_per_array({f"band_{k}": bands[k] for k in AOV_BUFFERS}, grid.to_numpy),
-                **_per_array({f"sigma_px_{k}": sig_px[k] for k in AOV_BUFFERS}, grid.to_numpy)}
-        return {k: grid.to_numpy(v) for k, v in filtered.items() if k in (*AOV_BUFFERS, "M")}, aovs
+        # Buffers of one model and slope share their band array: converted once.
+        per_band = {**{f"band_{k}": bands[k] for k in AOV_BUFFERS}, **{f"sigma_px_{k}": sig_px[k] for k in AOV_BUFFERS}}
+        distinct = {id(a): a for a in per_band.values()}
+        out = grid.to_numpy_all({**{k: v for k, v in filtered.items() if k in (*AOV_BUFFERS, "M")},
+                             **{f"aov_{i}": a for i, a in distinct.items()}})
+        aovs = {k: out[f"aov_{id(a)}"] for k, a in per_band.items()}
+        return {k: out[k] for k in (*AOV_BUFFERS, "M")}, aovs
 
     def filter(self, grid: PixelGrid, inputs: dict, bands: dict, angular: dict) -> tuple[dict, dict]:
         """The separable passes over ``inputs`` (``filter_inputs``) with per-pixel ``bands``
@@ -667,30 +709,17 @@ class AxisAlignedFilter:
             names = [k for k, v in BUFFER_BANDS.items() if v[2] == kind]
             centres = holds | needs
             filled[kind] = holds
-            lanes = dr.compress(centres)
-            if dr.width(lanes) == 0:
+            if dr.width(dr.compress(centres)) == 0:
                 continue
-            # Mostly holding (the real kind): every pixel is a centre, as placing the centres'
-            # results back (12 gathers a pixel, 2.6 ms of a 60-70 ms call) took longer than
-            # the few extra lanes.
-            dense = dr.width(lanes) > DENSE_ABOVE * dr.width(holds)
-            if dense:
-                lanes = dr.arange(mi.UInt32, dr.width(holds))
             # Each pixel's depth along its ray (m) and normal, packed in one word: 0 where it is
             # neither a centre nor holds a sample of this kind, doubled at a centre that holds
             # none (``centre_surface``); either fails the neighbours' depth test.
             depth = dr.norm(inputs[f"position_{suffix}"] - cam)
             surface = pack_surface(dr.select(holds, depth, dr.select(centres, 2.0 * depth, 0.0)), inputs[f"normal_{suffix}"])
-            sigma = dr.gather(mi.Float, functools.reduce(dr.maximum, [sig_px[k] for k in names]), lanes)
+            sigma = functools.reduce(dr.maximum, [sig_px[k] for k in names])
             taps = mi.Int32(dr.minimum(dr.ceil(s.radius_in_sigmas * sigma), s.max_radius_px))
             kernels = [(inv2var[k], falloff[k]) for k in names]
-            centre = mi.Int32(lanes)
-            slot = None  # each centre's lane in ``lanes``; None: the pixel's own
-            if not dense:
-                slot = dr.zeros(mi.UInt32, dr.width(holds))
-                dr.scatter(slot, dr.arange(mi.UInt32, dr.width(lanes)), lanes)
-            step_m = dr.gather(mi.Float, metres_per_px, lanes)
-            dr.eval(surface, taps, step_m, kernels, slot)
+            dr.eval(surface, taps, kernels)
             demodulation = self._demodulation(inputs, names, suffix, cam)
             dr.eval(demodulation)
             values.update({k: [values[k][c] / d[c] for c in range(3)] for k, d in demodulation.items()})
@@ -701,8 +730,8 @@ class AxisAlignedFilter:
             scale = dr.opaque(mi.Float, unit_scale([c for k in names for c in values[k]]))
             reached = dr.zeros(mi.Bool, dr.width(holds))
             for axis in (0, 1):
-                values, found = self._pass(values, names, scale, kernels, centre, (centres, holds, slot),
-                                           surface, step_m, taps, axis, grid)
+                values, found = self._pass(values, names, scale, kernels, (centres, holds), surface,
+                                           metres_per_px, taps, axis, grid)
                 reached |= found
             filled[kind] = holds | reached
             # The sun's part, left unfiltered, of a centre without samples: its neighbours'.
@@ -770,78 +799,184 @@ class AxisAlignedFilter:
             per_model["glossy"] = by_nearest_exponent(inputs["phong_exponent"], lobes, mi.Color3f(1.0))
         return {name: per_model[BUFFER_BANDS[name][0]] for name in names if BUFFER_BANDS[name][0] in per_model}
 
-    def _pass(self, values, names, scale, kernels, lanes, placement, surface, step_m, taps, axis, grid: PixelGrid):
-        """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels
-        ``lanes``; ``names[i]`` uses the kernel ``kernels[i]`` = (1 / (2 sigma^2) in m^-2, normal
-        falloff f), per pixel or constant, its neighbours read as shared-exponent colours scaled
-        by ``scale``. ``surface``: the depth along the ray (m) on this kind's surface (0 where
+    def _pass(self, values, names, scale, kernels, placement, surface, step_m, taps, axis, grid: PixelGrid):
+        """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels;
+        ``names[i]`` uses the kernel ``kernels[i]`` = (1 / (2 sigma^2) in m^-2, normal falloff
+        f), per pixel or constant, its neighbours read as shared-exponent colours scaled by
+        ``scale``. ``placement``: (whether each pixel is a centre, whether it holds samples of
+        the kind); ``surface``: the depth along the ray (m) on this kind's surface (0 where
         the pixel is neither a centre nor holds a sample of the kind, doubled at a centre that
-        holds none) and the normal (``pack_surface``); ``step_m``: the centre's pixel
-        footprint (m); ``placement``: (whether each pixel is a centre, whether it holds
-        samples of the kind, its lane in ``lanes`` or None where ``lanes`` are all the
-        pixels). Returns (the buffers with the centres' results, whether each pixel is a
-        centre that some neighbour's samples reached).
+        holds none) and the normal (``pack_surface``); ``step_m``: each pixel's footprint (m);
+        ``taps``: its reach (pixels each side). Returns (the buffers with the centres' results,
+        whether each pixel is a centre that some neighbour's samples reached).
+        Each lane filters the PASS_BLOCK pixels of one block along the axis (``PassBlocks``,
+        only blocks with a centre): it walks the neighbours of the whole block once, and each
+        neighbour's gathers (surface and colour words) and decoding serve all its pixels.
         The world distance to a neighbour k pixels away is taken as sqrt((k step)^2 + dz^2),
         dz the depth difference: exact for a plane seen at any slant to first order, and it
         spares gathering positions. The buffers are full-size arrays with the centres replaced,
         left lazy: whatever reads them next (the other pass's packing) fuses the placement."""
         s = self.settings
-        coord = lanes % grid.width if axis == 0 else lanes // grid.width
-        extent, step = (grid.width, 1) if axis == 0 else (grid.height, grid.width)
-        centres, holds, slot = placement
-        key_i, nrm_i = centre_surface(surface, holds, lanes)
-        tolerance = s.depth_tolerance * dr.abs(key_i)
+        centres, holds = placement
+        blocks = PassBlocks(grid, axis, PASS_BLOCK, centres)
+        n = dr.width(blocks.lanes)
         # Buffers of one kernel (a pair) share its weight and weight sum: fewer loop variables
         # (each is a register in the loop).
         groups: dict[tuple, list[int]] = {}
         for g, (a, f) in enumerate(kernels):
             groups.setdefault((id(a), f if isinstance(f, float) else id(f)), []).append(g)
         members = list(groups.values())
-        kernels_i = [(dr.gather(mi.Float, a, lanes), f if isinstance(f, float) else dr.gather(mi.Float, f, lanes))
-                     for a, f in (kernels[m[0]] for m in members)]
         words = [pack_shared_exponent(values[name], scale) for name in names]
         dr.eval(words)
-        # Loop variables: per group, 3 channel sums per member buffer, then the weight sum.
+        # The block's pixels: what the weights need of each centre.
+        pixels = []
+        for p in range(PASS_BLOCK):
+            index, exists = blocks.pixel(p)
+            key_i, nrm_i = centre_surface(surface, holds, index)
+            pixels.append(dict(
+                key=key_i, normal=nrm_i, tolerance=s.depth_tolerance * dr.abs(key_i),
+                taps=dr.select(exists, dr.gather(mi.Int32, taps, index), -1),  # -1: no pixel, no tap
+                step=dr.gather(mi.Float, step_m, index),
+                kernels=[(dr.gather(mi.Float, a, index), f if isinstance(f, float) else dr.gather(mi.Float, f, index))
+                         for a, f in (kernels[m[0]] for m in members)]))
+        reach = functools.reduce(dr.maximum, [q["taps"] for q in pixels])
+        # Loop variables: per pixel of the block and group, 3 channel sums per member buffer,
+        # then the weight sum.
         first = [sum(3 * len(m) + 1 for m in members[:q]) for q in range(len(members))]
-
-        def cond(k, *acc):
-            return k <= taps
-
-        def body(k, *acc):
-            c = coord + k
-            inside = (c >= 0) & (c < extent)
-            j = mi.UInt32(dr.select(inside, lanes + k * step, lanes))
-            # Unmasked gathers (7 % faster than masked): j is always in range, and a weight of
-            # 0 cancels whatever a rejected neighbour holds (finite values).
-            # A neighbour that holds no sample of this kind (key 0 or doubled) fails the depth test.
-            on_surface, dz, cos_ij = same_surface(surface, j, key_i, nrm_i, tolerance, s.normal_cos)
-            ok = inside & on_surface
-            lateral = mi.Float(k) * step_m
-            d2 = lateral * lateral + dz * dz
-            turn = 1.0 - cos_ij
-            acc = list(acc)
-            for q, group in enumerate(members):
-                a, f = kernels_i[q]
-                wgt = dr.select(ok, dr.exp(-d2 * a - f * turn), 0.0)
-                for i, g in enumerate(group):
-                    for ch, x in enumerate(unpack_shared_exponent(dr.gather(mi.UInt32, words[g], j))):
-                        acc[first[q] + 3 * i + ch] = dr.fma(wgt, x, acc[first[q] + 3 * i + ch])
-                acc[first[q] + 3 * len(group)] = acc[first[q] + 3 * len(group)] + wgt
-            return (k + 1, *acc)
-
-        n = dr.width(lanes)
         size = first[-1] + 3 * len(members[-1]) + 1
-        out = dr.while_loop((-taps, *(dr.zeros(mi.Float, n) for _ in range(size))), cond, body)[1:]
-        means = {}
-        found = mi.Bool(True)
-        for q, group in enumerate(members):
-            wsum = out[first[q] + 3 * len(group)]
-            found &= wsum > 0
-            for i, g in enumerate(group):
-                means[names[g]] = [dr.select(wsum > 0, out[first[q] + 3 * i + ch] / dr.maximum(wsum * scale, 1e-30),
-                                             dr.gather(mi.Float, values[names[g]][ch], lanes)) for ch in range(3)]
-        dr.eval(means, found)  # the loop's one kernel
+
+        def body(w, *acc):
+            # The neighbour w pixels along the axis from the block's first pixel.
+            j, inside = blocks.neighbour(w)
+            key_j, nrm_j = unpack_surface(dr.gather(mi.UInt32, surface, j))
+            colours = [unpack_shared_exponent_step(dr.gather(mi.UInt32, x, j)) for x in words]
+            acc = list(acc)
+            for p, q in enumerate(pixels):
+                k = w - p  # its offset from pixel p
+                dz = dr.abs(key_j - q["key"])
+                cos_ij = dr.dot(nrm_j, q["normal"])
+                # A neighbour that holds no sample of this kind (key 0 or doubled) fails the depth test.
+                ok = inside & (dz <= q["tolerance"]) & (cos_ij >= s.normal_cos) & (dr.abs(k) <= q["taps"])
+                lateral = mi.Float(k) * q["step"]
+                d2 = dr.fma(lateral, lateral, dz * dz)
+                for g, group in enumerate(members):
+                    a, f = q["kernels"][g]
+                    wgt = dr.select(ok, fast_exp(-d2 * a - f * (1.0 - cos_ij)), 0.0)
+                    at = p * size + first[g]
+                    for i, b in enumerate(group):
+                        step_b, mantissas = colours[b]
+                        w_step = wgt * step_b  # the word's step folded into the weight
+                        for ch in range(3):
+                            acc[at + 3 * i + ch] = dr.fma(w_step, mantissas[ch], acc[at + 3 * i + ch])
+                    acc[at + 3 * len(group)] += wgt
+            return (w + 1, *acc)
+
+        out = dr.while_loop((-reach, *(dr.zeros(mi.Float, n) for _ in range(PASS_BLOCK * size))),
+                            lambda w, *acc: w <= reach + (PASS_BLOCK - 1), body)[1:]
+        # Per pixel of the block: the means, and a bit per group whose weights found any
+        # neighbour (elsewhere the pixel keeps its own values, selected after placing).
+        means = {name: [[] for _ in range(3)] for name in names}
+        found = []
+        for p in range(PASS_BLOCK):
+            bits = mi.UInt32(0)
+            for g, group in enumerate(members):
+                at = p * size + first[g]
+                wsum = out[at + 3 * len(group)]
+                bits |= dr.select(wsum > 0, mi.UInt32(1 << g), 0)
+                inv = 1.0 / dr.maximum(wsum * scale, 1e-30)
+                for i, b in enumerate(group):
+                    for ch in range(3):
+                        means[names[b]][ch].append(out[at + 3 * i + ch] * inv)
+            found.append(bits)
+        placed = blocks.place([found, *(x for name in names for x in means[name])])
+        bits = dr.select(centres, placed[0], 0)
+        group_of = {b: g for g, group in enumerate(members) for b in group}
         result = dict(values)
-        result.update({name: [dr.select(centres, c if slot is None else dr.gather(mi.Float, c, slot), x)
-                              for c, x in zip(means[name], values[name])] for name in names})
-        return result, centres & (found if slot is None else dr.gather(mi.Bool, found, slot))
+        result.update({name: [dr.select((bits >> group_of[i]) & 1 != 0, x, v)
+                              for x, v in zip(placed[1 + 3 * i:4 + 3 * i], values[name])] for i, name in enumerate(names)})
+        return result, bits == (1 << len(members)) - 1
+
+
+# A kind whose blocks with a centre are more than this share of all is filtered over all.
+DENSE_ABOVE = 0.5
+# Pixels per lane in the separable passes (``PassBlocks``): one neighbour's gathers and
+# decoding serve this many centres. Real passes on the demo (640 x 480, 2 cores, kernel time,
+# row + column): one pixel a lane 31.5 ms, 2: 19.5, 4: 18.0, 8: 17.1; 4 keeps the loop's
+# accumulators (4 x 13) from spilling further for less.
+PASS_BLOCK = 4
+
+
+class PassBlocks:
+    """The pixels of one separable pass in blocks of ``size`` consecutive pixels along its
+    axis, one lane per block that holds a centre (``centres``, mi.Bool per pixel).
+    Along rows the blocks of a row are consecutive lanes; along columns, a row of blocks is:
+    either way neighbouring lanes read neighbouring memory."""
+
+    def __init__(self, grid: PixelGrid, axis: int, size: int, centres):
+        self.grid, self.axis, self.size = grid, axis, size
+        self.extent, self.stride = (grid.width, 1) if axis == 0 else (grid.height, grid.width)
+        self.per_line = -(-self.extent // size)
+        count = (grid.height if axis == 0 else grid.width) * self.per_line
+        # Which blocks hold a centre: per pixel, its block (``block_of``).
+        block, _ = self.block_of(grid.index)
+        holds = dr.zeros(mi.UInt32, count)
+        dr.scatter(holds, 1, mi.UInt32(block), centres)
+        self.lanes = mi.Int32(dr.compress(holds > 0))
+        # Mostly holding (the real kind): every block is a lane, so that along rows (when the
+        # blocks tile them) the lanes' results lie in pixel order and need no gather to place.
+        self.dense = dr.width(self.lanes) > DENSE_ABOVE * count
+        if self.dense:
+            self.lanes = dr.arange(mi.Int32, count)
+        self.in_pixel_order = self.dense and axis == 0 and grid.width % size == 0
+        # Each block's lane (for ``place``).
+        self.slot = dr.arange(mi.UInt32, count)
+        if not self.dense:
+            dr.scatter(self.slot, dr.arange(mi.UInt32, dr.width(self.lanes)), mi.UInt32(self.lanes))
+        if axis == 0:
+            line, b = self.lanes // self.per_line, self.lanes % self.per_line
+            self.line_start = line * grid.width
+        else:
+            b, line = self.lanes // grid.width, self.lanes % grid.width
+            self.line_start = line
+        self.first = b * size  # the lane's first pixel's coordinate along the axis
+        dr.eval(self.slot, self.line_start, self.first)
+
+    def block_of(self, index):
+        """(block, position in it) of the pixels ``index`` (mi.Int32, flat)."""
+        col, row = index % self.grid.width, index // self.grid.width
+        if self.axis == 0:
+            return row * self.per_line + col // self.size, col % self.size
+        return (row // self.size) * self.grid.width + col, row % self.size
+
+    def pixel(self, p: int):
+        """(flat index of each lane's pixel p, mi.UInt32, the block's last where it runs past
+        the image's edge; whether it exists)."""
+        c = self.first + p
+        exists = c < self.extent
+        return mi.UInt32(self.line_start + dr.minimum(c, self.extent - 1) * self.stride), exists
+
+    def neighbour(self, w):
+        """(flat index of the pixel w along the axis from each lane's first pixel, its own
+        first pixel where that lies outside the image; whether it lies inside)."""
+        c = self.first + w
+        inside = (c >= 0) & (c < self.extent)
+        return mi.UInt32(self.line_start + dr.select(inside, c, self.first) * self.stride), inside
+
+    def place(self, results: list) -> list:
+        """Full-size arrays from per-lane results, each a list of ``size`` arrays (one value
+        per lane for each of the block's pixels): each pixel of a lane's block gets its own
+        value, the others 0. One packet scatter per result (a lane's values are consecutive),
+        all in one kernel, then one gather each, left lazy."""
+        n = dr.width(self.lanes)
+        flats = []
+        for per_pixel in results:
+            flat = dr.zeros(type(per_pixel[0]), n * self.size)
+            packet = mi.ArrayXu if isinstance(per_pixel[0], mi.UInt32) else mi.ArrayXf
+            dr.scatter(flat, packet(*per_pixel), dr.arange(mi.UInt32, n))
+            flats.append(flat)
+        dr.eval(flats)
+        if self.in_pixel_order:
+            return flats
+        block, p = self.block_of(self.grid.index)
+        index = dr.gather(mi.UInt32, self.slot, mi.UInt32(block)) * self.size + mi.UInt32(p)
+        return [dr.gather(type(f), f, index) for f in flats]
