@@ -122,11 +122,15 @@ def test_the_filter_reads_the_tracers_buffers_where_they_are(plane_frame):
     assert all(np.array_equal(aovs_device[k], aovs_host[k]) for k in aovs_host)
 
 
-def test_blocks_of_pixels_per_lane_give_the_one_pixel_per_lane_result(monkeypatch):
+def test_blocks_of_pixels_per_lane_give_the_one_pixel_per_lane_result(monkeypatch, capfd):
     """The passes filter PASS_BLOCK pixels a lane; each pixel's weights and sums are the
     same, in the same order, as with one pixel a lane, so the result must not move, here on
     an image whose sides are not multiples of the block, with a virtual region (the sparse
-    kind, blocks without centres skipped) and noisy values."""
+    kind, blocks without centres skipped) and noisy values. Run in Dr.Jit's debug mode, which
+    reports any gather or scatter out of its array's bounds (one such, placing the sparse
+    kind's results, read past the end and crashed a later kernel)."""
+    import drjit as dr
+
     import mixray.filter as filter_stage
 
     intr = Intrinsics(60.0, 60.0, 31.0, 22.5)
@@ -141,9 +145,14 @@ def test_blocks_of_pixels_per_lane_give_the_one_pixel_per_lane_result(monkeypatc
     rng = np.random.default_rng(7)
     for k in BUFFER_BANDS:
         b[k] = rng.uniform(0.5, 1.5, b[k].shape).astype(np.float32)
-    blocked, _ = run_filter(r, b)
-    monkeypatch.setattr(filter_stage, "PASS_BLOCK", 1)
-    single, _ = run_filter(r, b)
+    dr.set_flag(dr.JitFlag.Debug, True)
+    try:
+        blocked, _ = run_filter(r, b)
+        monkeypatch.setattr(filter_stage, "PASS_BLOCK", 1)
+        single, _ = run_filter(r, b)
+    finally:
+        dr.set_flag(dr.JitFlag.Debug, False)
+    assert "out-of-bounds" not in capfd.readouterr().err
     for k in AOV_BUFFERS:
         assert np.allclose(blocked[k], single[k], rtol=1e-6, atol=0), k
 

@@ -81,11 +81,15 @@ to ``max_radius_px`` = 10 pixels (14 pixels, at c = 3: desk 0.0052 -> 0.0051, su
 2 x 2 coarse level for the wide kernels measured 10 % worse RMSE: cells average across the
 normal kernel). Neighbours are read packed: a surface word (fp16 depth, octahedral normal,
 ``pack_surface``) and a shared-exponent word per colour (``pack_shared_exponent``): 5 gathers
-per tap for the real kind instead of the 8 of fp16 pairs. Textures multiply after
-filtering (composite stage).
+per tap for the real kind instead of the 8 of fp16 pairs. Each lane of a pass filters a
+block of PASS_BLOCK = 4 pixels along the pass's axis (``PassBlocks``) and walks their
+neighbours once, so that each neighbour's gathers and decoding serve all four: the demo's
+real passes took 31 ms of kernel time with one pixel a lane, 18-20 with four, the weights'
+exponential a polynomial (``fast_exp``). Textures multiply after filtering (composite
+stage).
 
 Everything from the tracer's buffers on runs as Dr.Jit kernels over one lane per pixel
-(``PixelGrid``), the same code on CPU and GPU; the buffers come in as the tracer left them
+(``PixelGrid``) or per block, the same code on CPU and GPU; the buffers come in as the tracer left them
 (Dr.Jit arrays; numpy copies are converted), NumPy only takes the results out.
 """
 
@@ -320,16 +324,9 @@ class PixelGrid:
 
     def to_numpy(self, x) -> np.ndarray:
         """Inverse of ``to_drjit``."""
-        return self.to_numpy_all({"x": x})["x"]
-
-    def to_numpy_all(self, arrays: dict) -> dict:
-        """``to_numpy`` of each of ``arrays``, the 3-vectors interleaved in one kernel for all
-        (one each took 0.4 ms of the filter's ~55)."""
-        shapes = {k: (self.height, self.width, 3) if dr.depth_v(x) > 1 else (self.height, self.width)
-                  for k, x in arrays.items()}
-        flat = {k: dr.ravel(x) if dr.depth_v(x) > 1 else x for k, x in arrays.items()}
-        dr.eval(flat)
-        return {k: np.asarray(x, np.float32).reshape(shapes[k]) for k, x in flat.items()}
+        if dr.depth_v(x) > 1:
+            return np.asarray(dr.ravel(x), np.float32).reshape(self.height, self.width, 3)
+        return np.asarray(x, np.float32).reshape(self.height, self.width)
 
 
 CURVATURE_BASELINE_PX = 8
@@ -667,13 +664,9 @@ class AxisAlignedFilter:
         bands = pixel_bands(grid, inputs, self.camera_pos, self.settings, self.direct_band, self.env_band)
         angular = normal_bands(self.settings, inputs["brho"])
         filtered, sig_px = self.filter(grid, inputs, bands, angular)
-        # Buffers of one model and slope share their band array: converted once.
-        per_band = {**{f"band_{k}": bands[k] for k in AOV_BUFFERS}, **{f"sigma_px_{k}": sig_px[k] for k in AOV_BUFFERS}}
-        distinct = {id(a): a for a in per_band.values()}
-        out = grid.to_numpy_all({**{k: v for k, v in filtered.items() if k in (*AOV_BUFFERS, "M")},
-                             **{f"aov_{i}": a for i, a in distinct.items()}})
-        aovs = {k: out[f"aov_{id(a)}"] for k, a in per_band.items()}
-        return {k: out[k] for k in (*AOV_BUFFERS, "M")}, aovs
+        aovs = {**_per_array({f"band_{k}": bands[k] for k in AOV_BUFFERS}, grid.to_numpy),
+                **_per_array({f"sigma_px_{k}": sig_px[k] for k in AOV_BUFFERS}, grid.to_numpy)}
+        return {k: grid.to_numpy(v) for k, v in filtered.items() if k in (*AOV_BUFFERS, "M")}, aovs
 
     def filter(self, grid: PixelGrid, inputs: dict, bands: dict, angular: dict) -> tuple[dict, dict]:
         """The separable passes over ``inputs`` (``filter_inputs``) with per-pixel ``bands``
@@ -900,9 +893,9 @@ class AxisAlignedFilter:
 # A kind whose blocks with a centre are more than this share of all is filtered over all.
 DENSE_ABOVE = 0.5
 # Pixels per lane in the separable passes (``PassBlocks``): one neighbour's gathers and
-# decoding serve this many centres. Real passes on the demo (640 x 480, 2 cores, kernel time,
-# row + column): one pixel a lane 31.5 ms, 2: 19.5, 4: 18.0, 8: 17.1; 4 keeps the loop's
-# accumulators (4 x 13) from spilling further for less.
+# decoding serve this many centres. Real passes on the demo (640 x 480, 2 cores, loop kernels
+# of a prototype, row + column): one pixel a lane 31.5 ms, 2: 19.5, 4: 18.0, 8: 17.1; 8
+# doubles the loop's accumulators (8 x 13) for 5 % less.
 PASS_BLOCK = 4
 
 
@@ -928,9 +921,12 @@ class PassBlocks:
         if self.dense:
             self.lanes = dr.arange(mi.Int32, count)
         self.in_pixel_order = self.dense and axis == 0 and grid.width % size == 0
-        # Each block's lane (for ``place``).
-        self.slot = dr.arange(mi.UInt32, count)
-        if not self.dense:
+        # Each block's lane (for ``place``; 0 for a block without one, whose pixels are no
+        # centres and keep their values).
+        if self.dense:
+            self.slot = dr.arange(mi.UInt32, count)
+        else:
+            self.slot = dr.zeros(mi.UInt32, count)
             dr.scatter(self.slot, dr.arange(mi.UInt32, dr.width(self.lanes)), mi.UInt32(self.lanes))
         if axis == 0:
             line, b = self.lanes // self.per_line, self.lanes % self.per_line
