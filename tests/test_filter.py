@@ -122,17 +122,10 @@ def test_the_filter_reads_the_tracers_buffers_where_they_are(plane_frame):
     assert all(np.array_equal(aovs_device[k], aovs_host[k]) for k in aovs_host)
 
 
-def test_blocks_of_pixels_per_lane_give_the_one_pixel_per_lane_result(monkeypatch, capfd):
-    """The passes filter PASS_BLOCK pixels a lane; each pixel's weights and sums are the
-    same, in the same order, as with one pixel a lane, so the result must not move, here on
-    an image whose sides are not multiples of the block, with a virtual region (the sparse
-    kind, blocks without centres skipped) and noisy values. Run in Dr.Jit's debug mode, which
-    reports any gather or scatter out of its array's bounds (one such, placing the sparse
-    kind's results, read past the end and crashed a later kernel)."""
-    import drjit as dr
-
-    import mixray.filter as filter_stage
-
+@pytest.fixture(scope="module")
+def odd_frame():
+    """A 62 x 45 real plane (sides not multiples of the passes' blocks) with a virtual
+    region of 20 x 15 pixels (the sparse kind) and noisy values in every buffer."""
     intr = Intrinsics(60.0, 60.0, 31.0, 22.5)
     capture = plane_capture([0, 0, 2.0], [0, 0, -1], intr, 62, 45)
     r = Renderer(Scene(capture, constant_environment(), [], TraceSettings(aa=4, secondary=4)))
@@ -145,16 +138,32 @@ def test_blocks_of_pixels_per_lane_give_the_one_pixel_per_lane_result(monkeypatc
     rng = np.random.default_rng(7)
     for k in BUFFER_BANDS:
         b[k] = rng.uniform(0.5, 1.5, b[k].shape).astype(np.float32)
+    return r, b
+
+
+@pytest.mark.parametrize("setting, value", [("PASS_BLOCK", 1), ("DENSE_ABOVE", 0.0), ("DENSE_ABOVE", 1.0)])
+def test_how_the_passes_are_laid_out_does_not_change_the_result(odd_frame, monkeypatch, capfd, setting, value):
+    """The passes filter PASS_BLOCK pixels a lane; a kind on a small part of the image is
+    filtered on a window around it and over the blocks holding its centres only (DENSE_ABOVE:
+    0 turns both off, 1 makes every kind use them). Each pixel's weights and sums are the
+    same, in the same order, either way, so the result must not move. Run in Dr.Jit's debug
+    mode, which reports any gather or scatter out of its array's bounds (one such, placing
+    the sparse kind's results, read past their end and crashed a later kernel)."""
+    import drjit as dr
+
+    import mixray.filter as filter_stage
+
+    r, b = odd_frame
     dr.set_flag(dr.JitFlag.Debug, True)
     try:
-        blocked, _ = run_filter(r, b)
-        monkeypatch.setattr(filter_stage, "PASS_BLOCK", 1)
-        single, _ = run_filter(r, b)
+        default, _ = run_filter(r, b)
+        monkeypatch.setattr(filter_stage, setting, value)
+        changed, _ = run_filter(r, b)
     finally:
         dr.set_flag(dr.JitFlag.Debug, False)
     assert "out-of-bounds" not in capfd.readouterr().err
     for k in AOV_BUFFERS:
-        assert np.allclose(blocked[k], single[k], rtol=1e-6, atol=0), k
+        assert np.allclose(default[k], changed[k], rtol=1e-6, atol=0), k
 
 
 def test_fast_exp_is_exp_to_its_error_bound():

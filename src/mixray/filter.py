@@ -85,7 +85,9 @@ per tap for the real kind instead of the 8 of fp16 pairs. Each lane of a pass fi
 block of PASS_BLOCK = 4 pixels along the pass's axis (``PassBlocks``) and walks their
 neighbours once, so that each neighbour's gathers and decoding serve all four: the demo's
 real passes took 31 ms of kernel time with one pixel a lane, 18-20 with four, the weights'
-exponential a polynomial (``fast_exp``). Textures multiply after filtering (composite
+exponential a polynomial (``fast_exp``). A kind on a small part of the image (the virtual
+objects) runs on the rectangle around its pixels (``Window``): the stage 0.79 / 0.94 / 0.91
+of its time on the glossy / desk / sun scenes. Textures multiply after filtering (composite
 stage).
 
 Everything from the tracer's buffers on runs as Dr.Jit kernels over one lane per pixel
@@ -704,47 +706,24 @@ class AxisAlignedFilter:
             filled[kind] = holds
             if dr.width(dr.compress(centres)) == 0:
                 continue
-            # Each pixel's depth along its ray (m) and normal, packed in one word: 0 where it is
-            # neither a centre nor holds a sample of this kind, doubled at a centre that holds
-            # none (``centre_surface``); either fails the neighbours' depth test.
-            depth = dr.norm(inputs[f"position_{suffix}"] - cam)
-            surface = pack_surface(dr.select(holds, depth, dr.select(centres, 2.0 * depth, 0.0)), inputs[f"normal_{suffix}"])
-            sigma = functools.reduce(dr.maximum, [sig_px[k] for k in names])
-            taps = mi.Int32(dr.minimum(dr.ceil(s.radius_in_sigmas * sigma), s.max_radius_px))
-            kernels = [(inv2var[k], falloff[k]) for k in names]
-            dr.eval(surface, taps, kernels)
-            demodulation = self._demodulation(inputs, names, suffix, cam)
-            dr.eval(demodulation)
-            values.update({k: [values[k][c] / d[c] for c in range(3)] for k, d in demodulation.items()})
-            dr.eval(values)
-            # One scale for the kind's buffers: 5 exponent bits span 2^31, so a buffer smaller
-            # than the largest loses nothing above 2^-31 of the largest's values.
-            # Opaque: as a literal, every new power of two would compile new pass kernels.
-            scale = dr.opaque(mi.Float, unit_scale([c for k in names for c in values[k]]))
-            reached = dr.zeros(mi.Bool, dr.width(holds))
-            for axis in (0, 1):
-                values, found = self._pass(values, names, scale, kernels, (centres, holds), surface,
-                                           metres_per_px, taps, axis, grid)
-                reached |= found
-            filled[kind] = holds | reached
-            # The sun's part, left unfiltered, of a centre without samples: its neighbours'.
-            parts = [k for k in names if k in sun]
-            to_fill = dr.compress(centres & ~holds) if parts else mi.UInt32()
-            if dr.width(to_fill) > 0:
-                means, found = fill_from_neighbours(grid, surface, holds, to_fill,
-                                                    [c for k in parts for c in sun[k]], s)
-                placed = [dr.zeros(mi.Float, dr.width(holds)) for _ in means]  # fresh: the inputs stay as they are
-                for full, part in zip(placed, means):
-                    dr.scatter(full, part, to_fill)
-                for i, k in enumerate(parts):
-                    sun[k] = [dr.select(holds, x, placed[3 * i + c]) for c, x in enumerate(sun[k])]
-                missing = dr.zeros(mi.Bool, dr.width(holds))
-                dr.scatter(missing, ~found, to_fill)
-                filled[kind] &= ~missing
-            values.update({k: [values[k][c] * d[c] for c in range(3)] for k, d in demodulation.items()})
-            if kind == "virtual":  # the control variate's expectation is the primary samples'
-                corrected = self.glossy_control_variate(inputs, values["L_glossy"], values["L_glossy_free"])
-                values["L_glossy"] = [dr.select(holds, c, x) for c, x in zip(corrected, values["L_glossy"])]
+            # A kind on a small part of the image (the virtual objects) is filtered on the
+            # rectangle around its pixels: a neighbour counts only if it holds samples of the
+            # kind, so nothing outside can reach in (its full-image work took ~5 ms).
+            dr.eval(values, sun)  # the kinds before: evaluated once here, not again in each consumer
+            window = Window.around(grid, centres | holds)
+            local = window.crop if window else (lambda x: x)
+            local_inputs = {k: local(inputs[k]) for k in (f"position_{suffix}", f"normal_{suffix}", "phong_exponent",
+                                                          "L_glossy_expected")}
+            out, sun_out, reached = self._filter_kind(
+                window.grid if window else grid, local_inputs, {k: [local(c) for c in values[k]] for k in names},
+                {k: [local(c) for c in sun[k]] for k in names if k in sun},
+                [(local(inv2var[k]), falloff[k] if isinstance(falloff[k], float) else local(falloff[k])) for k in names],
+                local(functools.reduce(dr.maximum, [sig_px[k] for k in names])), local(metres_per_px),
+                local(holds), local(centres), kind, names, suffix, cam)
+            put = (lambda x, full: window.uncrop(x, full)) if window else (lambda x, full: x)
+            values.update({k: [put(x, full) for x, full in zip(out[k], values[k])] for k in names})
+            sun.update({k: [put(x, full) for x, full in zip(sun_out[k], sun[k])] for k in sun_out})
+            filled[kind] = put(reached, holds)
         for k, part in sun.items():
             values[k] = [a + b for a, b in zip(values[k], part)]
         filtered = {k: mi.Vector3f(*values[k]) for k in BUFFER_BANDS}
@@ -753,6 +732,57 @@ class AxisAlignedFilter:
         filtered["M"] = dr.select(complete, cover, m)
         dr.eval(filtered)
         return filtered, sig_px
+
+    def _filter_kind(self, grid: PixelGrid, inputs: dict, values: dict, sun: dict, kernels: list, sigma,
+                     metres_per_px, holds, centres, kind: str, names: list, suffix: str, cam):
+        """One kind's buffers ``names`` through demodulation, the two passes and the fill,
+        on ``grid`` (the image or a window of it), every array on that grid: ``values``,
+        ``sun``: per buffer the filtered part and the sun's (3 mi.Float each); ``kernels``:
+        per buffer (1 / (2 sigma^2) in m^-2, normal falloff); ``sigma``: the widest of the
+        kind's sigmas (px). Returns (the filtered values, the sun parts with the centres
+        without samples filled, whether each pixel holds samples or was filled)."""
+        s = self.settings
+        # Each pixel's depth along its ray (m) and normal, packed in one word: 0 where it is
+        # neither a centre nor holds a sample of this kind, doubled at a centre that holds
+        # none (``centre_surface``); either fails the neighbours' depth test.
+        depth = dr.norm(inputs[f"position_{suffix}"] - cam)
+        surface = pack_surface(dr.select(holds, depth, dr.select(centres, 2.0 * depth, 0.0)), inputs[f"normal_{suffix}"])
+        taps = mi.Int32(dr.minimum(dr.ceil(s.radius_in_sigmas * sigma), s.max_radius_px))
+        dr.eval(surface, taps, kernels, metres_per_px, holds, centres)
+        demodulation = self._demodulation(inputs, names, suffix, cam)
+        dr.eval(demodulation)
+        values = dict(values)
+        values.update({k: [values[k][c] / d[c] for c in range(3)] for k, d in demodulation.items()})
+        dr.eval(values)
+        # One scale for the kind's buffers: 5 exponent bits span 2^31, so a buffer smaller
+        # than the largest loses nothing above 2^-31 of the largest's values.
+        # Opaque: as a literal, every new power of two would compile new pass kernels.
+        scale = dr.opaque(mi.Float, unit_scale([c for k in names for c in values[k]]))
+        reached = dr.zeros(mi.Bool, dr.width(holds))
+        for axis in (0, 1):
+            values, found = self._pass(values, names, scale, kernels, (centres, holds), surface,
+                                       metres_per_px, taps, axis, grid)
+            reached |= found
+        filled = holds | reached
+        # The sun's part, left unfiltered, of a centre without samples: its neighbours'.
+        sun = dict(sun)
+        to_fill = dr.compress(centres & ~holds) if sun else mi.UInt32()
+        if dr.width(to_fill) > 0:
+            parts = list(sun)
+            means, found = fill_from_neighbours(grid, surface, holds, to_fill, [c for k in parts for c in sun[k]], s)
+            placed = [dr.zeros(mi.Float, dr.width(holds)) for _ in means]  # fresh: the inputs stay as they are
+            for full, part in zip(placed, means):
+                dr.scatter(full, part, to_fill)
+            for i, k in enumerate(parts):
+                sun[k] = [dr.select(holds, x, placed[3 * i + c]) for c, x in enumerate(sun[k])]
+            missing = dr.zeros(mi.Bool, dr.width(holds))
+            dr.scatter(missing, ~found, to_fill)
+            filled &= ~missing
+        values.update({k: [values[k][c] * d[c] for c in range(3)] for k, d in demodulation.items()})
+        if kind == "virtual":  # the control variate's expectation is the primary samples'
+            corrected = self.glossy_control_variate(inputs, values["L_glossy"], values["L_glossy_free"])
+            values["L_glossy"] = [dr.select(holds, c, x) for c, x in zip(corrected, values["L_glossy"])]
+        return values, sun, filled
 
     @staticmethod
     def glossy_control_variate(inputs: dict, lobe: list, free: list) -> list:
@@ -976,3 +1006,34 @@ class PassBlocks:
         block, p = self.block_of(self.grid.index)
         index = dr.gather(mi.UInt32, self.slot, mi.UInt32(block)) * self.size + mi.UInt32(p)
         return [dr.gather(type(f), f, index) for f in flats]
+
+
+class Window:
+    """A rectangle of the image as a PixelGrid of its own: ``crop`` reads an image's array
+    on it, ``uncrop`` puts one back."""
+
+    def __init__(self, grid: PixelGrid, row0: int, col0: int, height: int, width: int):
+        self.grid = PixelGrid(height, width)
+        col, row = self.grid.coords
+        self.index = mi.UInt32((row0 + row) * grid.width + col0 + col)  # each window pixel's in the image
+        col, row = grid.coords[0] - col0, grid.coords[1] - row0
+        self.inside = (row >= 0) & (row < height) & (col >= 0) & (col < width)
+        self.back = mi.UInt32(dr.select(self.inside, row * width + col, 0))
+
+    @classmethod
+    def around(cls, grid: PixelGrid, mask) -> "Window | None":
+        """The smallest window holding the pixels ``mask`` (mi.Bool), or None where it would
+        cover more than DENSE_ABOVE of the image."""
+        m = np.asarray(mask, bool).reshape(grid.height, grid.width)
+        rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+        h, w = rows[-1] + 1 - rows[0], cols[-1] + 1 - cols[0]
+        if h * w > DENSE_ABOVE * grid.height * grid.width:
+            return None
+        return cls(grid, int(rows[0]), int(cols[0]), int(h), int(w))
+
+    def crop(self, x):
+        return dr.gather(type(x), x, self.index)
+
+    def uncrop(self, x, outside):
+        """The image's array: ``x`` (on the window) inside it, ``outside`` elsewhere."""
+        return dr.select(self.inside, dr.gather(type(x), x, self.back), outside)
