@@ -67,10 +67,15 @@ more bias than it had); none for the
 demodulated direct buffers. Two separable screen-space passes (rows, then columns). A
 neighbour counts only if it holds samples of the quantity's kind (real where M > 0, virtual
 where M < 1) and, on that kind's surface (the ``position_r`` / ``normal_r`` or ``_v``
-buffers), its normal is within 20 degrees and its depth within 5 %: a silhouette pixel's
+buffers), its normal is within 40 degrees and its depth within 5 %: a silhouette pixel's
 real samples pool with the real surface around it (measured: desk 0.0057 -> 0.0054, its
 silhouette pixels' share of the squared error 16 % -> 7 %; sun 0.0102 -> 0.0100; glossy
-0.0061 -> 0.0059; 35 and 50 degrees now: desk 0.0050 both). The centres are the pixels
+0.0061 -> 0.0059; 35 and 50 degrees then: desk 0.0050 both). The angle was 20 degrees
+while the real normals came from +-3 pixels; with +-10 (``realworld``, smoother), composite
+RMSE over seeds 1-3, ratio to unfiltered 1024, glossy / desk / sun: 20 degrees 1.055 /
+0.908 / 0.924, 30: 1.037 / 0.884 / 0.922, 40: 1.034 / 0.878 / 0.922, 50: 1.034 / 0.876 /
+0.922, 65: 1.035 / 0.876 / 0.921 (the normal kernels weigh what turns with the normal;
+a crease of 90 degrees stays apart). The centres are the pixels
 whose composite needs the kind: those holding its samples, and those where only the
 tracer's coverage samples saw it (``coverage``), whose values their neighbours fill (the
 sun's unfiltered part from a 5 x 5 window, ``fill_from_neighbours``); the stage hands on
@@ -143,7 +148,7 @@ class FilterSettings:
     width_factor: float = 5.0  # c in sigma = c / Omega
     max_radius_px: int = 10
     radius_in_sigmas: float = 2.0
-    normal_cos: float = math.cos(math.radians(20.0))
+    normal_cos: float = math.cos(math.radians(40.0))
     normal_width: float = 1.0  # k: the normal kernel's standard deviation is k / B_n (rad)
     normal_width_glossy: float = 0.5
     depth_tolerance: float = 0.05  # relative
