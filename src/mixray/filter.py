@@ -485,11 +485,12 @@ def centre_surface(surface, holds, lanes):
     return dr.select(dr.gather(mi.Bool, holds, lanes), key, 0.5 * key), nrm
 
 
-def same_surface(surface, j, key_i, nrm_i, tolerance, normal_cos: float):
-    """Whether neighbour ``j`` lies on the centre's surface (depth within ``tolerance``, m,
-    normal within the angle of ``normal_cos``), with its depth difference (m) and the
-    cosine between the normals."""
-    key_j, nrm_j = unpack_surface(dr.gather(mi.UInt32, surface, j))
+def same_surface(key_j, nrm_j, key_i, nrm_i, tolerance, normal_cos: float):
+    """Whether a neighbour (depth ``key_j`` along its ray, m, unit normal ``nrm_j``: its
+    ``unpack_surface``) lies on the centre's surface (depth within ``tolerance``, m, normal
+    within the angle of ``normal_cos``), with its depth difference (m) and the cosine
+    between the normals. A neighbour that holds no sample of the kind (key 0 or doubled)
+    fails the depth test."""
     dz = dr.abs(key_j - key_i)
     cos_ij = dr.dot(nrm_j, nrm_i)
     return (dz <= tolerance) & (cos_ij >= normal_cos), dz, cos_ij
@@ -510,7 +511,8 @@ def fill_from_neighbours(grid: PixelGrid, surface, holds, lanes, arrays: list, s
         r, c = row + k // side - radius, col + k % side - radius
         inside = (r >= 0) & (r < grid.height) & (c >= 0) & (c < grid.width)
         j = mi.UInt32(dr.select(inside, r * grid.width + c, 0))
-        on_surface, _, _ = same_surface(surface, j, key_i, nrm_i, tolerance, settings.normal_cos)
+        on_surface, _, _ = same_surface(*unpack_surface(dr.gather(mi.UInt32, surface, j)), key_i, nrm_i, tolerance,
+                                        settings.normal_cos)
         w = dr.select(inside & dr.gather(mi.Bool, holds, j) & on_surface, 1.0, 0.0)
         return (k + 1, count + w, *(x + w * dr.gather(mi.Float, a, j) for x, a in zip(sums, arrays)))
 
@@ -673,12 +675,12 @@ class AxisAlignedFilter:
         filtered, sig_px = self.filter(grid, inputs, bands, angular)
         aovs = {**_per_array({f"band_{k}": bands[k] for k in AOV_BUFFERS}, grid.to_numpy),
                 **_per_array({f"sigma_px_{k}": sig_px[k] for k in AOV_BUFFERS}, grid.to_numpy)}
-        return {k: grid.to_numpy(v) for k, v in filtered.items() if k in (*AOV_BUFFERS, "M")}, aovs
+        return {k: grid.to_numpy(v) for k, v in filtered.items()}, aovs
 
     def filter(self, grid: PixelGrid, inputs: dict, bands: dict, angular: dict) -> tuple[dict, dict]:
         """The separable passes over ``inputs`` (``filter_inputs``) with per-pixel ``bands``
-        (rad / m) and normal bands ``angular`` (rad^-1): (filtered mi.Vector3f per buffer,
-        sigma in pixels per buffer)."""
+        (rad / m) and normal bands ``angular`` (rad^-1): (filtered mi.Vector3f per AOV_BUFFERS
+        buffer and the composite's "M", sigma in pixels per buffer)."""
         s = self.settings
         cam = mi.Vector3f(*map(float, self.camera_pos))
         metres_per_px = dr.norm(inputs["position"] - cam) / (0.5 * (self.intr.fx + self.intr.fy))
@@ -731,7 +733,7 @@ class AxisAlignedFilter:
             filled[kind] = put(reached, holds)
         for k, part in sun.items():
             values[k] = [a + b for a, b in zip(values[k], part)]
-        filtered = {k: mi.Vector3f(*values[k]) for k in BUFFER_BANDS}
+        filtered = {k: mi.Vector3f(*values[k]) for k in AOV_BUFFERS}  # L_glossy_free is used up
         # The composite's coverage: the pooled one where each kind it needs has values.
         complete = ((cover == 0) | filled["real"]) & ((cover == 1) | filled["virtual"])
         filtered["M"] = dr.select(complete, cover, m)
@@ -881,10 +883,8 @@ class AxisAlignedFilter:
             acc = list(acc)
             for p, q in enumerate(pixels):
                 k = w - p  # its offset from pixel p
-                dz = dr.abs(key_j - q["key"])
-                cos_ij = dr.dot(nrm_j, q["normal"])
-                # A neighbour that holds no sample of this kind (key 0 or doubled) fails the depth test.
-                ok = inside & (dz <= q["tolerance"]) & (cos_ij >= s.normal_cos) & (dr.abs(k) <= q["taps"])
+                on_surface, dz, cos_ij = same_surface(key_j, nrm_j, q["key"], q["normal"], q["tolerance"], s.normal_cos)
+                ok = inside & on_surface & (dr.abs(k) <= q["taps"])
                 lateral = mi.Float(k) * q["step"]
                 d2 = dr.fma(lateral, lateral, dz * dz)
                 for g, group in enumerate(members):
@@ -929,8 +929,8 @@ class AxisAlignedFilter:
 DENSE_ABOVE = 0.5
 # Pixels per lane in the separable passes (``PassBlocks``): one neighbour's gathers and
 # decoding serve this many centres. Real passes on the demo (640 x 480, 2 cores, loop kernels
-# of a prototype, row + column): one pixel a lane 31.5 ms, 2: 19.5, 4: 18.0, 8: 17.1; 8
-# doubles the loop's accumulators (8 x 13) for 5 % less.
+# of a prototype, row + column): one pixel a lane 31.5 ms, 2: 19.5, 4: 18.0, 8: 17.1; the
+# whole stage with 8 (twice the loop's accumulators, 8 x 13) took 1.04 x its time with 4.
 PASS_BLOCK = 4
 
 
@@ -957,10 +957,9 @@ class PassBlocks:
             self.lanes = dr.arange(mi.Int32, count)
         self.in_pixel_order = self.dense and axis == 0 and grid.width % size == 0
         # Each block's lane (for ``place``; 0 for a block without one, whose pixels are no
-        # centres and keep their values).
-        if self.dense:
-            self.slot = dr.arange(mi.UInt32, count)
-        else:
+        # centres and keep their values); dense, the block itself.
+        self.slot = None
+        if not self.dense:
             self.slot = dr.zeros(mi.UInt32, count)
             dr.scatter(self.slot, dr.arange(mi.UInt32, dr.width(self.lanes)), mi.UInt32(self.lanes))
         if axis == 0:
@@ -1009,7 +1008,8 @@ class PassBlocks:
         if self.in_pixel_order:
             return flats
         block, p = self.block_of(self.grid.index)
-        index = dr.gather(mi.UInt32, self.slot, mi.UInt32(block)) * self.size + mi.UInt32(p)
+        lane = mi.UInt32(block) if self.slot is None else dr.gather(mi.UInt32, self.slot, mi.UInt32(block))
+        index = lane * self.size + mi.UInt32(p)
         return [dr.gather(type(f), f, index) for f in flats]
 
 
