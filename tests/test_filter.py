@@ -198,6 +198,38 @@ def test_box_filter_is_the_mean_over_the_window(size):
     assert np.allclose(got[inner], want[inner], atol=1e-6)
 
 
+def test_symmetric_reach_is_the_shorter_unbroken_run():
+    """PixelGrid.symmetric_reach against a count by hand: per pixel and axis, the fewer of
+    the consecutive holding pixels on either side (up to the limit), the image's edge ending
+    no run; ``symmetric_reaches`` on the rectangle around the gaps gives the same."""
+    import mitsuba as mi
+
+    from mixray.filter import symmetric_reaches
+
+    h, w, limit = 23, 31, 4
+    rng = np.random.default_rng(5)
+    holds = np.ones((h, w), bool)
+    holds[8:13, 10:16] = rng.random((5, 6)) < 0.3  # a ragged object
+    grid = PixelGrid(h, w)
+    flat = mi.Bool(holds.ravel())
+
+    def run(y, x, dy, dx):
+        n = 0
+        while n < limit:
+            y, x = y + dy, x + dx
+            if 0 <= y < h and 0 <= x < w and not holds[y, x]:
+                break
+            n += 1
+        return n
+
+    for axis, (dy, dx) in enumerate([(0, 1), (1, 0)]):
+        want = np.array([[min(run(y, x, dy, dx), run(y, x, -dy, -dx)) for x in range(w)] for y in range(h)])
+        assert np.array_equal(np.asarray(grid.symmetric_reach(flat, axis, limit)).reshape(h, w), want)
+        assert want.min() == 0 and (want < limit).mean() < 0.5  # the object cuts some runs, not most
+        windowed = symmetric_reaches(grid, flat, limit, ~holds)[axis]
+        assert np.array_equal(np.asarray(windowed).reshape(h, w), want)
+
+
 def test_curvature_of_a_sphere_is_one_over_radius():
     h = w = 64
     v, u = np.mgrid[0:h, 0:w]
@@ -253,10 +285,12 @@ def test_irradiance_map_is_the_tables_unoccluded_irradiance(kind):
 
 
 def test_glossy_map_is_the_lobe_filtered_environment():
-    """G(r), which L_glossy is demodulated by, for a Phong lobe of exponent n (standard
-    deviation ~ 1 / sqrt(n) rad). Its errors: the midpoint quadrature over texels of size h
-    (h^2 n / 24 per axis, relative) and the grid's bilinear lookup (h^2 n / 8). A furnace
-    must give (n + 2) / (n + 1) everywhere; a real map the full-resolution sum."""
+    """n . V(r), the unoccluded glossy radiance the filter demodulates L_glossy by (the
+    expectation of its control variate), for a Phong lobe of exponent n (standard deviation
+    ~ 1 / sqrt(n) rad) and a normal n. Its errors: the midpoint quadrature over texels of
+    size h (h^2 n / 24 per axis, relative) and the grid's bilinear lookup (h^2 n / 8). A
+    furnace's first moment is r itself (n . V(r) = n . r for any normal); a real map's, the
+    full-resolution sum."""
     import mitsuba as mi
 
     from mixray.backend import ensure_variant
@@ -267,26 +301,24 @@ def test_glossy_map_is_the_lobe_filtered_environment():
     rng = np.random.default_rng(0)
     r = rng.normal(size=(60, 3))
     r /= np.linalg.norm(r, axis=1, keepdims=True)
-    probe = mi.Vector3f(r.T.astype(np.float32))
+    normals = rng.normal(size=(60, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    probe, normal = (mi.Vector3f(x.T.astype(np.float32)) for x in (r, normals))
 
     def bound(h_map, h_grid=np.pi / 64):
         return 2 * h_map**2 * n / 24 + h_grid**2 * n / 8
 
-    furnace_map = GlossyMap(constant_environment(size=(32, 64)), n)
-    furnace = np.asarray(furnace_map(probe)[0])
-    assert np.max(np.abs(furnace / ((n + 2) / (n + 1)) - 1)) < bound(np.pi / 32)
-    # Its first moment under a furnace is r itself: n . V(r) = n . r for any normal n.
-    normals = rng.normal(size=(60, 3))
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    moment = np.asarray(furnace_map.with_cosine(probe, mi.Vector3f(normals.T.astype(np.float32)))[0])
-    assert np.max(np.abs(moment - np.sum(normals * r, axis=1))) < bound(np.pi / 32)
+    furnace = np.asarray(GlossyMap(constant_environment(size=(32, 64)), n).with_cosine(probe, normal)[0])
+    assert np.max(np.abs(furnace - np.sum(normals * r, axis=1))) < bound(np.pi / 32)
 
     env = load_environment(os.path.join(EXAMPLES, "brown_photostudio_06_1k.hdr"), rotation=(10, 40, 0))
-    got = GlossyMap(env, n)(probe)
+    got = GlossyMap(env, n).with_cosine(probe, normal)
     got = np.stack([np.asarray(got[i]) for i in range(3)], -1)
     h, w = env.radiance.shape[:2]
     v, u = np.meshgrid((np.arange(h) + 0.5) / h, (np.arange(w) + 0.5) / w, indexing="ij")
     d = np.stack(latlong_to_direction(u.ravel(), v.ravel()), -1) @ np.asarray(env.env_to_world).T
     solid_angle = (np.sin(np.pi * v) * (np.pi / h) * (2 * np.pi / w)).ravel()
-    want = np.maximum(r @ d.T, 0) ** n @ (env.radiance.reshape(-1, 3) * solid_angle[:, None]) * (n + 2) / (2 * np.pi)
-    assert np.max(np.abs(got - want)) < bound(np.pi / 64) * want.max()
+    lobe = np.maximum(r @ d.T, 0) ** n * (normals @ d.T)  # the lobe times the cosine with n (signed, as V's moment)
+    want = lobe @ (env.radiance.reshape(-1, 3) * solid_angle[:, None]) * (n + 2) / (2 * np.pi)
+    scale = (np.maximum(r @ d.T, 0) ** n @ (env.radiance.reshape(-1, 3) * solid_angle[:, None]) * (n + 2) / (2 * np.pi)).max()
+    assert np.max(np.abs(got - want)) < bound(np.pi / 64) * scale

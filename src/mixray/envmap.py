@@ -357,17 +357,16 @@ class IrradianceMap(DirectionGrid):
 
 
 class GlossyMap(DirectionGrid):
-    """G(r): the radiance (env units) a modified-Phong lobe of exponent n about the mirror
-    direction r gathers from the environment with nothing in the way, (n + 2) / (2 pi)
-    integral of L(w) max(0, w . r)^n dw (the lobe's cosine with the normal left out),
+    """V(r): the first moment of the radiance (env units) a modified-Phong lobe of exponent n
+    about the mirror direction r gathers from the environment with nothing in the way,
+    (n + 2) / (2 pi) integral of L(w) max(0, w . r)^n w dw (one grid per world axis),
     tabulated once per map and exponent on 64 x 128 directions from the map averaged to
     64 x 128 texels. The 2.8-degree spacing resolves lobes up to n ~ 100 (standard deviation
-    ~ 1 / sqrt(n)); sharper ones get a blurrier G, still a smooth positive function.
+    ~ 1 / sqrt(n)); sharper ones get a blurrier V, still smooth.
 
-    With it, the lobe's first moment V(r) = (n + 2) / (2 pi) integral of L(w) max(0, w . r)^n
-    w dw (``moment``, one grid per world axis), so that the radiance with the normal's cosine,
-    the tracer's unoccluded L_glossy / k_s, is n . V(r) (``with_cosine``): exact while the
-    lobe stays above the horizon, too small by the part of it below where it does not."""
+    The radiance with the normal's cosine, the tracer's unoccluded L_glossy / k_s, is
+    n . V(r) (``with_cosine``): exact while the lobe stays above the horizon, too small by the
+    part of it below where it does not."""
 
     def __init__(self, env: Environment, exponent: float, rows: int = 64):
         import mitsuba as mi
@@ -384,15 +383,14 @@ class GlossyMap(DirectionGrid):
         weighted = (pooled.reshape(-1, 3) * solid_angle[:, None]).astype(np.float32)
         d_world = d_world.astype(np.float32)
         grid = self.directions().astype(np.float32)
-        # Per source direction, its weighted radiance and that times each world axis: one
-        # product for G and the three moment components.
-        sources = np.concatenate([weighted] + [weighted * d_world[:, axis:axis + 1] for axis in range(3)], axis=1)
+        # Per source direction, its weighted radiance times each world axis: one product for
+        # the three moment components.
+        sources = np.concatenate([weighted * d_world[:, axis:axis + 1] for axis in range(3)], axis=1)
         values = np.concatenate([np.maximum(chunk @ d_world.T, 0.0) ** np.float32(exponent) @ sources
                                  for chunk in np.array_split(grid, max(1, grid.shape[0] // 1024))])
         values *= (exponent + 2) / (2 * np.pi)
-        self.set_values(values[:, :3])
         self.moment = [mi.Float(np.ascontiguousarray(values[:, 3 * axis: 3 * axis + 3], np.float32).ravel())
-                       for axis in (1, 2, 3)]
+                       for axis in range(3)]
 
     def with_cosine(self, r, n, active=True):
         """n . V(r) (mi.Color3f): the lobe's radiance about r on a surface of normal n,

@@ -42,12 +42,20 @@ is left is the occluders' effect, which a neighbour's turned normal (depth-senso
 quantisation steps, a curved virtual surface) no longer changes; without it those steps
 printed as stripes through the filtered shadows. Measured with the rest as before: sun
 0.0100 -> 0.0086, desk 0.0054 -> 0.0054; with the direct normal kernel dropped as well
-(below), sun 0.0080, desk 0.0052. L_glossy likewise, by G(r) (``envmap.GlossyMap``), the
-lobe-filtered environment along the mirror direction: the environment's reflection is
-taken out, its occlusion and the reflected real scene are left; glossy 0.00573 -> 0.00495
-(its normal kernel kept: k = 0.5 / 0.7 / 1.5 measured 0.00506 / 0.00495 / 0.00547). Its
-sampling noise is then cancelled by a control variate, the same samples unoccluded
-(``glossy_control_variate``, docs/fourier.md): glossy 0.00481 -> 0.00451.
+(below), sun 0.0080, desk 0.0052. L_glossy likewise, at first by G(r), the lobe-filtered
+environment along the mirror direction: the environment's reflection is taken out, its
+occlusion and the reflected real scene are left; glossy 0.00573 -> 0.00495 (its normal
+kernel kept: k = 0.5 / 0.7 / 1.5 measured 0.00506 / 0.00495 / 0.00547). Its sampling noise
+is then cancelled by a control variate, the same samples unoccluded
+(``glossy_control_variate``, docs/fourier.md): glossy 0.00481 -> 0.00451. Since, L_glossy and
+its control variate are demodulated by the control variate's own expectation,
+``L_glossy_expected`` (k_s n . V(r) over the pixel's samples, which has the cosine and k_s
+that G(r) left out): the demodulated control variate then averages to exactly 1 under any
+kernel. Seeds 1-3, ratio to unfiltered 1024 on the glossy scene: by G(r), k = 0.5, 1.034;
+by the expectation, k = 0.3 / 0.4 / 0.5 / 1 / 2 / 5: 1.028 / 1.023 / 1.026 / 1.14 / 1.62 /
+2.54 (what the normal kernel keeps apart is the reflected scene, not the environment); with
+the symmetric cut below, by G(r) 1.019, by the expectation k = 0.4 / 0.5 1.009 / 1.012 (the
+silhouettes' share of the squared error 1.46 -> 1.13), so k = 0.4.
 
 Filter: per quantity a world-space Gaussian of standard deviation sigma = c / Omega. The
 response exp(-(sigma omega)^2 / 2) is exp(-c^2 / 2) at the estimate Omega; the estimate
@@ -80,7 +88,16 @@ whose composite needs the kind: those holding its samples, and those where only 
 tracer's coverage samples saw it (``coverage``), whose values their neighbours fill (the
 sun's unfiltered part from a 5 x 5 window, ``fill_from_neighbours``); the stage hands on
 M = the pooled coverage wherever each kind it needs has values, else the primary samples'
-M (3 seeds: desk 0.00474 -> 0.00462, glossy 0.00458 -> 0.00454, sun 0.00562 -> 0.00547). The taps reach 2 sigma, clamped
+M (3 seeds: desk 0.00474 -> 0.00462, glossy 0.00458 -> 0.00454, sun 0.00562 -> 0.00547).
+Beside a virtual object, whose pixels hold no real samples, a real pixel's kernel is
+one-sided and averages the side away from the object, where its contact shadow is lighter
+(converged buffers filtered: the composite too bright in a band along the object's foot, too
+dark beyond). Each pass's reach is cut to what its other side reaches (``symmetric_reaches``),
+down to ``symmetric_min_taps`` = 3 pixels (none: more noise than bias removed). Seeds 1-3,
+ratio to unfiltered 1024, glossy / desk / sun: no cut 1.034 / 0.878 / 0.923; floor 0 1.119 /
+- / -, 2 1.024, 3 1.019 / 0.862 / 0.912, 4 1.020 / 0.863 / 0.913, 6 1.026, 8 1.031; runs also
+broken where the surface test fails (real edges): 1.015 vs 1.009 (the rest's noise); the cut
+on the virtual kind too: 1.012 vs 1.009. The taps reach 2 sigma, clamped
 to ``max_radius_px`` = 10 pixels (14 pixels, at c = 3: desk 0.0052 -> 0.0051, sun 0.0080 ->
 0.0079, with 40 % more taps; a
 2 x 2 coarse level for the wide kernels measured 10 % worse RMSE: cells average across the
@@ -110,7 +127,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .envmap import GlossyMap, IrradianceMap
+from .envmap import IrradianceMap
 from .flatland import brho_phong
 
 # buffer -> (band model, occluder-slope buffer, surface kind)
@@ -150,8 +167,9 @@ class FilterSettings:
     radius_in_sigmas: float = 2.0
     normal_cos: float = math.cos(math.radians(40.0))
     normal_width: float = 1.0  # k: the normal kernel's standard deviation is k / B_n (rad)
-    normal_width_glossy: float = 0.5
+    normal_width_glossy: float = 0.4
     depth_tolerance: float = 0.05  # relative
+    symmetric_min_taps: int = 3  # the least reach a pass's one-sided cut leaves (``PixelGrid.symmetric_reach``)
     bf: float = 2.0  # clamped cosine, flatland.bf_cosine()
 
 
@@ -307,6 +325,20 @@ class PixelGrid:
             c = dr.clip(c, 0, extent - 1)
         return mi.UInt32(self.index + (c - self.coords[axis]) * step), inside
 
+    def symmetric_reach(self, holds, axis: int, limit: int):
+        """Per pixel, how far (pixels, mi.Int32, at most ``limit``) the pixels holding samples
+        (``holds``, mi.Bool) run unbroken along ``axis`` on both sides: the smaller of the two
+        runs, the image's edge not ending one (past it there is no surface to skew towards)."""
+        runs = []
+        for side in (1, -1):
+            alive, run = dr.full(mi.Bool, True, dr.width(holds)), mi.Int32(0)
+            for k in range(1, limit + 1):
+                j, inside = self.neighbour(side * k, axis)
+                alive &= ~inside | dr.gather(mi.Bool, holds, j, inside)
+                run += dr.select(alive, 1, 0)
+            runs.append(run)
+        return dr.minimum(*runs)
+
     def box(self, arrays: list, size: int) -> list:
         """Means over size x size pixels of each array (odd size; edges repeat the border, as
         scipy.ndimage.uniform_filter's mode "nearest", exactly so for a prime size); one kernel
@@ -406,7 +438,7 @@ def by_nearest_exponent(exponent, per_exponent: dict, default):
     return out
 
 
-# The demodulators D(n) and G(r) are floored at this fraction of their largest value: a map
+# The demodulators D(n) and E[L_glossy_free] are floored at this fraction of their largest value: a map
 # that is black on one side gives ~0 there, and the demodulated noise would be unbounded.
 DEMODULATION_FLOOR = 1e-3
 
@@ -642,26 +674,39 @@ def _per_array(arrays: dict, fn) -> dict:
     return {k: done[id(a)] for k, a in arrays.items()}
 
 
+def symmetric_reaches(grid: PixelGrid, holds, limit: int, around: np.ndarray) -> list:
+    """Per axis, ``PixelGrid.symmetric_reach`` of the pixels ``holds`` (mi.Bool), worked out
+    on the rectangle within ``limit`` pixels of ``around`` (host mask, H x W, holding at
+    least the pixels that hold none; elsewhere both runs reach ``limit``): a virtual object's
+    surroundings, ~12 % of the demo's pixels (on the whole image: 5 ms)."""
+    if not around.any():
+        return [limit, limit]
+    window = Window.around(grid, around, margin=limit)
+    if window is None:
+        return [grid.symmetric_reach(holds, axis, limit) for axis in (0, 1)]
+    local = window.crop(holds)
+    return [window.uncrop(window.grid.symmetric_reach(local, axis, limit), mi.Int32(limit)) for axis in (0, 1)]
+
+
 class AxisAlignedFilter:
     """The bandwidth + filter stage as Dr.Jit kernels (same code on CPU and GPU): the
     tracer's buffers in (Dr.Jit arrays or numpy copies), numpy filtered buffers and AOVs out."""
 
     def __init__(self, shape_hw, intrinsics, camera_pos, direct_band: DirectBand, irradiance: IrradianceMap,
-                 env_band: float, glossy_maps: dict[float, GlossyMap] | None = None,
+                 env_band: float, lobe_exponents=(),
                  settings: FilterSettings | None = None):
         """``shape_hw``: the image's (height, width); ``direct_band``, ``irradiance``: of the
         direct light filtered, the whole map's or, where the tracer splits a sun off
         (E_sun_* buffers, left unfiltered), the rest's (``filtered_direct_light``);
-        ``env_band``: the whole map's Be; ``glossy_maps``: a ``GlossyMap`` per Phong exponent
-        of the scene's glossy materials."""
+        ``env_band``: the whole map's Be; ``lobe_exponents``: the Phong exponents of the
+        scene's glossy materials."""
         self.shape_hw = tuple(shape_hw)
         self.intr = intrinsics
         self.camera_pos = np.asarray(camera_pos, np.float64)
         self.direct_band = direct_band
         self.irradiance = irradiance
         self.env_band = env_band
-        self.glossy_maps = glossy_maps or {}
-        self.lobe_bands = {n: brho_phong(n) for n in self.glossy_maps}
+        self.lobe_bands = {n: brho_phong(n) for n in lobe_exponents}
         self.settings = settings or FilterSettings()
 
     def __call__(self, buffers: dict) -> tuple[dict, dict]:
@@ -707,17 +752,25 @@ class AxisAlignedFilter:
         # silhouette pixels held 16 % of the demo's squared error).
         # The centres are the pixels whose composite needs the kind: those holding its samples
         # and those where only the coverage samples saw it, whose values the neighbours fill.
-        for kind, holds, needs, suffix in (("real", m > 0, cover > 0, "r"), ("virtual", m < 1, cover < 1, "v")):
+        kinds = (("real", m > 0, cover > 0, "r"), ("virtual", m < 1, cover < 1, "v"))
+        # Each kind's centres on the host (the rectangles around them are cut on the host).
+        region = {kind: np.asarray(holds | needs, bool) for kind, holds, needs, _ in kinds}
+        for kind, holds, needs, suffix in kinds:
             names = [k for k, v in BUFFER_BANDS.items() if v[2] == kind]
             centres = holds | needs
             filled[kind] = holds
-            if dr.width(dr.compress(centres)) == 0:
+            if not region[kind].any():
                 continue
+            # Beside a virtual object, whose pixels hold no real samples, the real passes' reach
+            # is cut to what the other side reaches (``symmetric_reaches``; the virtual kind's
+            # centres hold every pixel without real samples).
+            reaches = (symmetric_reaches(grid, holds, s.max_radius_px, region["virtual"]) if kind == "real"
+                       else [s.max_radius_px] * 2)
             # A kind on a small part of the image (the virtual objects) is filtered on the
             # rectangle around its pixels: a neighbour counts only if it holds samples of the
             # kind, so nothing outside can reach in (its full-image work took ~5 ms).
             dr.eval(values, sun)  # the kinds before: evaluated once here, not again in each consumer
-            window = Window.around(grid, centres | holds)
+            window = Window.around(grid, region[kind])
             local = window.crop if window else (lambda x: x)
             local_inputs = {k: local(inputs[k]) for k in (f"position_{suffix}", f"normal_{suffix}", "phong_exponent",
                                                           "L_glossy_expected")}
@@ -726,7 +779,8 @@ class AxisAlignedFilter:
                 {k: [local(c) for c in sun[k]] for k in names if k in sun},
                 [(local(inv2var[k]), falloff[k] if isinstance(falloff[k], float) else local(falloff[k])) for k in names],
                 local(functools.reduce(dr.maximum, [sig_px[k] for k in names])), local(metres_per_px),
-                local(holds), local(centres), kind, names, suffix, cam)
+                local(holds), local(centres), [x if isinstance(x, int) else local(x) for x in reaches], kind, names, suffix,
+                cam)
             put = (lambda x, full: window.uncrop(x, full)) if window else (lambda x, full: x)
             values.update({k: [put(x, full) for x, full in zip(out[k], values[k])] for k in names})
             sun.update({k: [put(x, full) for x, full in zip(sun_out[k], sun[k])] for k in sun_out})
@@ -741,7 +795,7 @@ class AxisAlignedFilter:
         return filtered, sig_px
 
     def _filter_kind(self, grid: PixelGrid, inputs: dict, values: dict, sun: dict, kernels: list, sigma,
-                     metres_per_px, holds, centres, kind: str, names: list, suffix: str, cam):
+                     metres_per_px, holds, centres, reaches: list, kind: str, names: list, suffix: str, cam):
         """One kind's buffers ``names`` through demodulation, the two passes and the fill,
         on ``grid`` (the image or a window of it), every array on that grid: ``values``,
         ``sun``: per buffer the filtered part and the sun's (3 mi.Float each); ``kernels``:
@@ -755,8 +809,12 @@ class AxisAlignedFilter:
         depth = dr.norm(inputs[f"position_{suffix}"] - cam)
         surface = pack_surface(dr.select(holds, depth, dr.select(centres, 2.0 * depth, 0.0)), inputs[f"normal_{suffix}"])
         taps = mi.Int32(dr.minimum(dr.ceil(s.radius_in_sigmas * sigma), s.max_radius_px))
+        # Per pass, cut to the symmetric reach (``reaches``, one per axis), down to
+        # symmetric_min_taps: a one-sided kernel beside a virtual object averages only the side
+        # away from it, where a contact shadow is lighter.
+        taps = [dr.minimum(taps, dr.maximum(reach, s.symmetric_min_taps)) for reach in reaches]
         dr.eval(surface, taps, kernels, metres_per_px, holds, centres)
-        demodulation = self._demodulation(inputs, names, suffix, cam)
+        demodulation = self._demodulation(inputs, names, suffix)
         dr.eval(demodulation)
         values = dict(values)
         values.update({k: [values[k][c] / d[c] for c in range(3)] for k, d in demodulation.items()})
@@ -768,7 +826,7 @@ class AxisAlignedFilter:
         reached = dr.zeros(mi.Bool, dr.width(holds))
         for axis in (0, 1):
             values, found = self._pass(values, names, scale, kernels, (centres, holds), surface,
-                                       metres_per_px, taps, axis, grid)
+                                       metres_per_px, taps[axis], axis, grid)
             reached |= found
         filled = holds | reached
         # The sun's part, left unfiltered, of a centre without samples: its neighbours'.
@@ -808,25 +866,25 @@ class AxisAlignedFilter:
         return [dr.maximum(lob - dr.clip(lob / dr.maximum(f, 1e-30), 0.0, 1.0) * (f - expected[c]), 0.0)
                 for c, (lob, f) in enumerate(zip(lobe, free))]
 
-    def _demodulation(self, inputs: dict, names: list, suffix: str, cam) -> dict:
+    def _demodulation(self, inputs: dict, names: list, suffix: str) -> dict:
         """What each buffer is divided by before filtering (and multiplied by after), the
         same quantity with nothing in the way, floored at DEMODULATION_FLOOR of its maximum:
         the direct buffers by D(n) (the occluders' effect is left, which a neighbour's turned
-        normal no longer changes); L_glossy by G(r) of the pixel's Phong exponent (the
-        nearest the scene has), r the view direction mirrored about the normal (the
-        environment's reflection is taken out, what is left is its occlusion and the
-        reflected scene)."""
-        normal = inputs[f"normal_{suffix}"]
+        normal no longer changes); L_glossy (and its control variate) by the expectation of
+        its control variate, ``L_glossy_expected`` (k_s n . V(r), the pixel's own samples'):
+        the environment's reflection is taken out, what is left is its occlusion and the
+        reflected scene, and the control variate averages to exactly 1 under any kernel, so
+        that F(L_free) - E[L_free] keeps no bias where a kernel spans a highlight."""
         models = {BUFFER_BANDS[name][0] for name in names}
-        per_model = {}  # one lookup per model for the kind's buffers
+        per_model = {}  # one per model for the kind's buffers
         if "direct" in models:
-            per_model["direct"] = dr.maximum(self.irradiance(normal), DEMODULATION_FLOOR * self.irradiance.max)
-        if "glossy" in models and self.glossy_maps:
-            to_cam = cam - inputs[f"position_{suffix}"]
-            wo = to_cam / dr.maximum(dr.norm(to_cam), 1e-9)  # 0 where the pixel has no such surface
-            mirror = mi.reflect(wo, normal)
-            lobes = {n: dr.maximum(glossy(mirror), DEMODULATION_FLOOR * glossy.max) for n, glossy in self.glossy_maps.items()}
-            per_model["glossy"] = by_nearest_exponent(inputs["phong_exponent"], lobes, mi.Color3f(1.0))
+            per_model["direct"] = dr.maximum(self.irradiance(inputs[f"normal_{suffix}"]),
+                                             DEMODULATION_FLOOR * self.irradiance.max)
+        if "glossy" in models and self.lobe_bands:
+            expected = inputs["L_glossy_expected"]
+            top = dr.max(functools.reduce(dr.maximum, [expected[c] for c in range(3)]))  # lazy: no sync
+            floor = dr.maximum(DEMODULATION_FLOOR * top, 1e-30)  # L_glossy is 0 where its expectation is
+            per_model["glossy"] = mi.Color3f(*(dr.maximum(expected[c], floor) for c in range(3)))
         return {name: per_model[BUFFER_BANDS[name][0]] for name in names if BUFFER_BANDS[name][0] in per_model}
 
     def _pass(self, values, names, scale, kernels, placement, surface, step_m, taps, axis, grid: PixelGrid):
@@ -1026,15 +1084,17 @@ class Window:
         self.back = mi.UInt32(dr.select(self.inside, row * width + col, 0))
 
     @classmethod
-    def around(cls, grid: PixelGrid, mask) -> "Window | None":
-        """The smallest window holding the pixels ``mask`` (mi.Bool), or None where it would
-        cover more than DENSE_ABOVE of the image."""
+    def around(cls, grid: PixelGrid, mask, margin: int = 0) -> "Window | None":
+        """The smallest window holding the pixels ``mask`` (mi.Bool, some true) and those
+        within ``margin`` pixels of them along rows and columns, or None where it would cover
+        more than DENSE_ABOVE of the image."""
         m = np.asarray(mask, bool).reshape(grid.height, grid.width)
         rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
-        h, w = rows[-1] + 1 - rows[0], cols[-1] + 1 - cols[0]
+        row0, col0 = max(int(rows[0]) - margin, 0), max(int(cols[0]) - margin, 0)
+        h, w = min(int(rows[-1]) + 1 + margin, grid.height) - row0, min(int(cols[-1]) + 1 + margin, grid.width) - col0
         if h * w > DENSE_ABOVE * grid.height * grid.width:
             return None
-        return cls(grid, int(rows[0]), int(cols[0]), int(h), int(w))
+        return cls(grid, row0, col0, h, w)
 
     def crop(self, x):
         return dr.gather(type(x), x, self.index)

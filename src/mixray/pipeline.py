@@ -71,12 +71,12 @@ class Renderer:
             power = environment_power(radiance)
             self.env_band = power_band(power)
             self.direct_band, self.irradiance = filtered_direct_light(radiance, power, self.table, self.bright_luminance)
-            # Per Phong exponent of the scene: the filter demodulates by G, the tracer returns
-            # the lobe's unoccluded expectation from its first moment.
+            # Per Phong exponent of the scene: the tracer returns the lobe's unoccluded
+            # expectation from its first moment (the filter's demodulator for L_glossy).
             self.glossy_maps = {n: GlossyMap(scene.environment, n)
                                 for n in {o.material.exponent for o in scene.objects if o.material.glossy}}
         self.filter = AxisAlignedFilter(self.realmap.shape_hw, scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3],
-                                        self.direct_band, self.irradiance, self.env_band, self.glossy_maps,
+                                        self.direct_band, self.irradiance, self.env_band, tuple(self.glossy_maps),
                                         FilterSettings())
         with timed(self.setup_timings, "virtual_scene"):
             self.virtual = VirtualScene(scene.objects)
