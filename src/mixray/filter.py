@@ -55,7 +55,9 @@ kernel. Seeds 1-3, ratio to unfiltered 1024 on the glossy scene: by G(r), k = 0.
 by the expectation, k = 0.3 / 0.4 / 0.5 / 1 / 2 / 5: 1.028 / 1.023 / 1.026 / 1.14 / 1.62 /
 2.54 (what the normal kernel keeps apart is the reflected scene, not the environment); with
 the symmetric cut below, by G(r) 1.019, by the expectation k = 0.4 / 0.5 1.009 / 1.012 (the
-silhouettes' share of the squared error 1.46 -> 1.13), so k = 0.4.
+silhouettes' share of the squared error 1.46 -> 1.13). k = 0.5: the ground-truth scenes'
+filter error (seeds 1-4, from mixray's converged answer, desk / outdoor / curved) at k = 0.3
+/ 0.4 / 0.5: 0.0077 / 0.0071 / 0.0068, 0.0094 / 0.0091 / 0.0089, 0.0062 / 0.0057 / 0.0054.
 
 Filter: per quantity a world-space Gaussian of standard deviation sigma = c / Omega. The
 response exp(-(sigma omega)^2 / 2) is exp(-c^2 / 2) at the estimate Omega; the estimate
@@ -97,7 +99,7 @@ down to ``symmetric_min_taps`` = 3 pixels (none: more noise than bias removed). 
 ratio to unfiltered 1024, glossy / desk / sun: no cut 1.034 / 0.878 / 0.923; floor 0 1.119 /
 - / -, 2 1.024, 3 1.019 / 0.862 / 0.912, 4 1.020 / 0.863 / 0.913, 6 1.026, 8 1.031; runs also
 broken where the surface test fails (real edges): 1.015 vs 1.009 (the rest's noise); the cut
-on the virtual kind too: 1.012 vs 1.009. The taps reach 2 sigma, clamped
+on the virtual kind too: 1.012 vs 1.009 (these with the glossy normal kernel at k = 0.4). The taps reach 2 sigma, clamped
 to ``max_radius_px`` = 10 pixels (14 pixels, at c = 3: desk 0.0052 -> 0.0051, sun 0.0080 ->
 0.0079, with 40 % more taps; a
 2 x 2 coarse level for the wide kernels measured 10 % worse RMSE: cells average across the
@@ -167,7 +169,7 @@ class FilterSettings:
     radius_in_sigmas: float = 2.0
     normal_cos: float = math.cos(math.radians(40.0))
     normal_width: float = 1.0  # k: the normal kernel's standard deviation is k / B_n (rad)
-    normal_width_glossy: float = 0.4
+    normal_width_glossy: float = 0.5
     depth_tolerance: float = 0.05  # relative
     symmetric_min_taps: int = 3  # the least reach a pass's one-sided cut leaves (``PixelGrid.symmetric_reach``)
     bf: float = 2.0  # clamped cosine, flatland.bf_cosine()
