@@ -133,10 +133,14 @@ from .envmap import IrradianceMap
 from .flatland import brho_phong
 
 # buffer -> (band model, occluder-slope buffer, surface kind)
+# The real pairs share one kernel, the higher of their bands (``PAIRS``): the one from all
+# occluders, as a ray's nearest hit is no farther than its nearest real one (lambda_dir_max
+# >= lambda_dir_r_max per pixel) and the bands grow with lambda; so E_dir_r and E_ind_r take
+# the all-occluder slopes (the real-only ones' 5 x 5 means cost 1.6 ms for nothing).
 BUFFER_BANDS = {
-    "E_dir_r": ("direct", "lambda_dir_r_max", "real"),
+    "E_dir_r": ("direct", "lambda_dir_max", "real"),
     "E_dir_rv": ("direct", "lambda_dir_max", "real"),
-    "E_ind_r": ("indirect", "lambda_ind_r_max", "real"),
+    "E_ind_r": ("indirect", "lambda_ind_max", "real"),
     "E_ind_rv": ("indirect", "lambda_ind_max", "real"),
     "E_dir_v": ("direct", "lambda_dir_max", "virtual"),
     "E_ind_v": ("indirect", "lambda_ind_max", "virtual"),
