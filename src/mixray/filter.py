@@ -376,9 +376,12 @@ class PixelGrid:
 
 CURVATURE_BASELINE_PX = 8
 NORMAL_SMOOTHING_PX = 9
+# Curvature is worked out on every CURVATURE_STRIDE-th pixel of each axis and read back by
+# the nearest: the normals it differences are 9-pixel means, smooth at that scale.
+CURVATURE_STRIDE = 2
 
 
-def curvature(grid: PixelGrid, position, normal, kind_real):
+def curvature(grid: PixelGrid, position, normal, kind_real, stride: int = CURVATURE_STRIDE):
     """|kappa| (rad / m, mi.Float): normal change per metre, the larger over the two image
     axes, the smaller of the two sides along each, taken between neighbours of the same kind
     (``kind_real``, mi.Bool); 0 where no neighbour qualifies. ``position``: world metres.
@@ -386,15 +389,31 @@ def curvature(grid: PixelGrid, position, normal, kind_real):
     Single-frame depth-sensor normals are noisy (a few degrees per pixel, which would read as
     curvatures of tens of rad / m), so the normals are first box-averaged over 9 x 9 pixels
     and differenced over an 8-pixel baseline: noise falls as 1 / baseline, true curvature
-    does not depend on it.
+    does not depend on it. With ``stride`` s > 1 that runs on the image's every s-th pixel
+    per axis (boxes of 9 / s pixels rounded to odd, baseline 8 / s) and each pixel takes its
+    block's value.
     """
-    smooth, = grid.box([normal], NORMAL_SMOOTHING_PX)
+    if stride > 1:
+        coarse = PixelGrid(-(-grid.height // stride), -(-grid.width // stride))
+        col, row = coarse.coords
+        sample = mi.UInt32(row * stride * grid.width + col * stride)  # each coarse pixel's source
+        kappa = _curvature(coarse, *(dr.gather(type(x), x, sample) for x in (position, normal, kind_real)),
+                           (NORMAL_SMOOTHING_PX // stride) | 1, CURVATURE_BASELINE_PX // stride)
+        col, row = grid.coords
+        return dr.gather(mi.Float, kappa, mi.UInt32((row // stride) * coarse.width + col // stride))
+    return _curvature(grid, position, normal, kind_real, NORMAL_SMOOTHING_PX, CURVATURE_BASELINE_PX)
+
+
+def _curvature(grid: PixelGrid, position, normal, kind_real, smoothing_px: int, baseline_px: int):
+    """``curvature`` on ``grid`` with normals box-averaged over ``smoothing_px`` and
+    differenced over ``baseline_px`` pixels."""
+    smooth, = grid.box([normal], smoothing_px)
     smooth = smooth / dr.maximum(dr.norm(smooth), 1e-12)
     dr.eval(smooth)
     kappa2 = dr.zeros(mi.Float, dr.width(kind_real))  # squared rates: one square root at the end
     for axis in (0, 1):
         rate2 = dr.full(mi.Float, dr.inf, dr.width(kind_real))
-        for k in (CURVATURE_BASELINE_PX, -CURVATURE_BASELINE_PX):
+        for k in (baseline_px, -baseline_px):
             j, inside = grid.neighbour(k, axis)
             d_normal2 = dr.squared_norm(dr.gather(mi.Vector3f, smooth, j, inside) - smooth)
             d_position2 = dr.squared_norm(dr.gather(mi.Vector3f, position, j, inside) - position)
