@@ -28,7 +28,15 @@ def plane_frame():
 
 
 def run_filter(r, buffers):
-    return r.filter_buffers(buffers)
+    """The renderer's filter as if its scene had a Phong material (n = 32): the test scenes
+    have none, and the stage skips the glossy buffers of scenes without one."""
+    import copy
+
+    from mixray.flatland import brho_phong
+
+    glossy = copy.copy(r.filter)
+    glossy.lobe_bands = {32.0: brho_phong(32.0)}
+    return glossy(buffers)
 
 
 def test_constant_buffer_is_unchanged(plane_frame):

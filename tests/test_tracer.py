@@ -260,6 +260,7 @@ def test_glossy_furnace_phong_sphere():
     # Nothing is in the way and there is nothing to reflect: the filter's control variate,
     # the same samples unoccluded, is L_glossy itself.
     assert np.allclose(b["L_glossy_free"], b["L_glossy"], rtol=1e-6, atol=0)
+    assert not np.any(b["L_glossy_scene"])  # and no part of it reflected from the scene
     # Its expectation, k_s n . V(r) with V(r) = r under a white furnace, is k_s cos(theta_o):
     # to the GlossyMap's quadrature (0.5 %, test_filter) and the pixel-mean normal (0.3 %).
     cos_o = np.array([n_ @ (-p_ / np.linalg.norm(p_)) for n_, p_ in zip(b["normal"][patch].reshape(-1, 3),

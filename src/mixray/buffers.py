@@ -33,6 +33,7 @@ BUFFER_DOCS = {
     "E_sun_v": "E_dir_v's part from the map's bright texels",
     "L_glossy": "Phong-lobe reflected radiance of glossy virtual surfaces (env radiance units)",
     "L_glossy_free": "L_glossy's samples with nothing in the way and no bounce light (environment alone)",
+    "L_glossy_scene": "L_glossy's part reflected from surfaces its BRDF samples hit (bounce light)",
     "L_glossy_expected": "L_glossy_free's expectation, k_s n . V(r) per primary sample, mean over virtual samples",
     "M": "fraction of primary samples that see a real surface (1 = real pixel): the kinds the lighting samples hold",
     "coverage": "fraction of all camera samples (primary + coverage samples) that see a real surface: the composite's M where the filter fills the kinds",
@@ -103,6 +104,7 @@ def accumulate(prim, lanes, aa: int, secondary: int, coverage: dict) -> dict:
         "E_ind_v": mean(lanes["e_ind_v"], n_virt),
         "L_glossy": mean(lanes.get("glossy", no_glossy), n_virt),
         "L_glossy_free": mean(lanes.get("glossy_free", no_glossy), n_virt),
+        "L_glossy_scene": mean(lanes.get("glossy_scene", no_glossy), n_virt),
         "M": n_real / per_pixel,
         **{f"{k}_min": dr.block_reduce(dr.ReduceOp.Min, lanes[k], per_pixel)
            for k in ("dist_dir", "dist_ind", "dist_dir_r", "dist_ind_r")},

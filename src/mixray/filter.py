@@ -148,10 +148,18 @@ BUFFER_BANDS = {
     # L_glossy's samples with nothing in the way, filtered with L_glossy's kernel: its
     # control variate (``AxisAlignedFilter.glossy_control_variate``).
     "L_glossy_free": ("glossy", "dist_dir_min", "virtual"),
+    # L_glossy's part reflected from the surfaces its BRDF samples hit (``SCENE_PARTS``).
+    "L_glossy_scene": ("glossy", "dist_dir_min", "virtual"),
 }
+# L_glossy's part from the scene is filtered apart and not demodulated, the rest (the
+# environment's) demodulated with its control variate: the reflected scene does not follow
+# the environment's reflection (divided by it, it took that reflection's highlights in).
+# Glossy scene, seeds 1-3, ratio to unfiltered 1024: one buffer 1.012; apart and demodulated
+# 1.008, apart and not 0.990 (the virtual pixels' error 3.97 -> 3.27, 1e-6 of the mean).
+SCENE_PARTS = {"L_glossy": "L_glossy_scene"}
 # What the stage hands on: every filtered buffer but L_glossy_free, the control variate it
-# consumes (its band and sigma are L_glossy's).
-AOV_BUFFERS = tuple(k for k in BUFFER_BANDS if k != "L_glossy_free")
+# consumes, and the parts merged back (their bands and sigmas are L_glossy's).
+AOV_BUFFERS = tuple(k for k in BUFFER_BANDS if k != "L_glossy_free" and k not in SCENE_PARTS.values())
 # Real pairs share one kernel: the composite uses the matte E_rv / E_r, whose noise largely
 # cancels (same rays) only if one kernel filters both.
 PAIRS = (("E_dir_r", "E_dir_rv"), ("E_ind_r", "E_ind_rv"))
@@ -760,6 +768,8 @@ class AxisAlignedFilter:
         sun = {k: [inputs[v][c] for c in range(3)] for k, v in SUN_BUFFERS.items() if v in inputs}
         for k, part in sun.items():  # the rest is filtered, the sun added back unfiltered
             values[k] = [a - b for a, b in zip(values[k], part)]
+        for k, part in SCENE_PARTS.items():  # each part filtered on its own
+            values[k] = [a - b for a, b in zip(values[k], values[part])]
         # Per quantity and pixel, the weight is exp(-d^2 / (2 sigma^2) - f (1 - n_i . n_j)): a
         # Gaussian in world distance d (m) and, with f = (B_n / k)^2, about one in the angle
         # between the normals (1 - cos = angle^2 / 2) of standard deviation k / B_n (rad).
@@ -781,7 +791,8 @@ class AxisAlignedFilter:
         # Each kind's centres on the host (the rectangles around them are cut on the host).
         region = {kind: np.asarray(holds | needs, bool) for kind, holds, needs, _ in kinds}
         for kind, holds, needs, suffix in kinds:
-            names = [k for k, v in BUFFER_BANDS.items() if v[2] == kind]
+            # A scene without glossy materials has L_glossy* = 0: nothing to filter.
+            names = [k for k, v in BUFFER_BANDS.items() if v[2] == kind and (v[0] != "glossy" or self.lobe_bands)]
             centres = holds | needs
             filled[kind] = holds
             if not region[kind].any():
@@ -812,6 +823,8 @@ class AxisAlignedFilter:
             filled[kind] = put(reached, holds)
         for k, part in sun.items():
             values[k] = [a + b for a, b in zip(values[k], part)]
+        for k, part in SCENE_PARTS.items():
+            values[k] = [a + b for a, b in zip(values[k], values[part])]
         filtered = {k: mi.Vector3f(*values[k]) for k in AOV_BUFFERS}  # L_glossy_free is used up
         # The composite's coverage: the pooled one where each kind it needs has values.
         complete = ((cover == 0) | filled["real"]) & ((cover == 1) | filled["virtual"])
@@ -869,7 +882,7 @@ class AxisAlignedFilter:
             dr.scatter(missing, ~found, to_fill)
             filled &= ~missing
         values.update({k: [values[k][c] * d[c] for c in range(3)] for k, d in demodulation.items()})
-        if kind == "virtual":  # the control variate's expectation is the primary samples'
+        if "L_glossy" in names:  # the control variate's expectation is the primary samples'
             corrected = self.glossy_control_variate(inputs, values["L_glossy"], values["L_glossy_free"])
             values["L_glossy"] = [dr.select(holds, c, x) for c, x in zip(corrected, values["L_glossy"])]
         return values, sun, filled
@@ -895,8 +908,9 @@ class AxisAlignedFilter:
         """What each buffer is divided by before filtering (and multiplied by after), the
         same quantity with nothing in the way, floored at DEMODULATION_FLOOR of its maximum:
         the direct buffers by D(n) (the occluders' effect is left, which a neighbour's turned
-        normal no longer changes); L_glossy (and its control variate) by the expectation of
-        its control variate, ``L_glossy_expected`` (k_s n . V(r), the pixel's own samples'):
+        normal no longer changes); L_glossy's environment part (and its control variate) by
+        the expectation of its control variate, ``L_glossy_expected`` (k_s n . V(r), the
+        pixel's own samples'; its part from the scene, ``SCENE_PARTS``, is not demodulated):
         the environment's reflection is taken out, what is left is its occlusion and the
         reflected scene, and the control variate averages to exactly 1 under any kernel, so
         that F(L_free) - E[L_free] keeps no bias where a kernel spans a highlight."""
@@ -910,7 +924,8 @@ class AxisAlignedFilter:
             top = dr.max(functools.reduce(dr.maximum, [expected[c] for c in range(3)]))  # lazy: no sync
             floor = dr.maximum(DEMODULATION_FLOOR * top, 1e-30)  # L_glossy is 0 where its expectation is
             per_model["glossy"] = mi.Color3f(*(dr.maximum(expected[c], floor) for c in range(3)))
-        return {name: per_model[BUFFER_BANDS[name][0]] for name in names if BUFFER_BANDS[name][0] in per_model}
+        return {name: per_model[BUFFER_BANDS[name][0]] for name in names
+                if BUFFER_BANDS[name][0] in per_model and name not in SCENE_PARTS.values()}
 
     def _pass(self, values, names, scale, kernels, placement, surface, step_m, taps, axis, grid: PixelGrid):
         """One separable pass (axis 0: along rows, 1: along columns) for the centre pixels;

@@ -349,12 +349,14 @@ def trace_secondary(prim, realmap, virtual, env, cam_radiance, settings: TraceSe
     out["lambda_ind"] = occluder_slope(cos_i, dr.minimum(hit_dist_v, hit_dist_r), valid)
     out["lambda_ind_r"] = occluder_slope(cos_i, hit_dist_r, valid)
     if glossy_scene:
-        out["glossy"] = glossy_radiance(p, env, d_env, l_env, pdf_env, cos_env, unoccluded_rv, wi, pdf_i, cos_i,
-                                        valid, l_ind_rv, ~dr.isfinite(hit_dist_v) & ~hit_r, lobe_prob)
+        from_env, from_scene = glossy_radiance(p, env, d_env, l_env, pdf_env, cos_env, unoccluded_rv, wi, pdf_i,
+                                               cos_i, valid, l_ind_rv, ~dr.isfinite(hit_dist_v) & ~hit_r, lobe_prob)
+        out["glossy"] = from_env + from_scene
+        out["glossy_scene"] = from_scene
         # The same samples with nothing in the way and no bounce light: the filter's control
         # variate, whose environment sampling noise L_glossy shares.
         out["glossy_free"] = glossy_radiance(p, env, d_env, l_env, pdf_env, cos_env, lit, wi, pdf_i, cos_i,
-                                             valid, zero, valid, lobe_prob)
+                                             valid, zero, valid, lobe_prob)[0]
     return out
 
 
@@ -365,7 +367,8 @@ def glossy_radiance(p, env, d_env, l_env, pdf_env, cos_env, unoccluded_env, wi, 
     when it escapes, combined by multiple importance sampling (balance heuristic; the
     table's density is the continuous one it was drawn from), so that a sharp lobe no
     longer rests on the few table entries that fall inside it; bounce light (a hit) comes
-    from the BRDF sample alone."""
+    from the BRDF sample alone. Returns (the environment's part, the part reflected from
+    the scene), mi.Color3f each: the filter takes them apart."""
     import drjit as dr
     import mitsuba as mi
 
@@ -376,9 +379,12 @@ def glossy_radiance(p, env, d_env, l_env, pdf_env, cos_env, unoccluded_env, wi, 
     l_env_i, pdf_env_i = env.lookup(wi)
     cos_e = dr.maximum(cos_env, 0.0)
     via_table = dr.select(unoccluded_env, lobe_env * cos_e / (pdf_env + pdf_brdf_env), 0.0) * l_env
-    via_brdf = lobe_i * dr.select(valid, cos_i, 0.0) * (
-        dr.select(escaped, 1.0 / dr.maximum(pdf_env_i + pdf_i, 1e-20), 0.0) * l_env_i + l_ind / dr.maximum(pdf_i, 1e-20))
-    return dr.select(p["glossy"], phong_specular(p["k_s"], exponent, 1.0) * (via_table + via_brdf), mi.Color3f(0.0))
+    lobe_cos_i = lobe_i * dr.select(valid, cos_i, 0.0)
+    via_brdf = lobe_cos_i * dr.select(escaped, 1.0 / dr.maximum(pdf_env_i + pdf_i, 1e-20), 0.0) * l_env_i
+    scale = phong_specular(p["k_s"], exponent, 1.0)
+    zero = mi.Color3f(0.0)  # other surfaces: select, as their lobe terms need not be finite
+    return (dr.select(p["glossy"], scale * (via_table + via_brdf), zero),
+            dr.select(p["glossy"], scale * (lobe_cos_i / dr.maximum(pdf_i, 1e-20) * l_ind), zero))
 
 
 def occluder_slope(cos_theta, hit_dist, active):
