@@ -353,6 +353,18 @@ class PixelGrid:
             runs.append(run)
         return dr.minimum(*runs)
 
+    def coarse(self, stride: int):
+        """(the grid of every ``stride``-th pixel per axis, per coarse pixel the flat indices
+        of the stride x stride pixels of its block (clamped to the image; the first its
+        top-left), per pixel its block's coarse index)."""
+        coarse = PixelGrid(-(-self.height // stride), -(-self.width // stride))
+        col, row = coarse.coords
+        sources = [mi.UInt32(dr.minimum(row * stride + dy, self.height - 1) * self.width
+                             + dr.minimum(col * stride + dx, self.width - 1))
+                   for dy in range(stride) for dx in range(stride)]
+        col, row = self.coords
+        return coarse, sources, mi.UInt32((row // stride) * coarse.width + col // stride)
+
     def box(self, arrays: list, size: int) -> list:
         """Means over size x size pixels of each array (odd size; edges repeat the border, as
         scipy.ndimage.uniform_filter's mode "nearest", exactly so for a prime size); one kernel
@@ -402,13 +414,10 @@ def curvature(grid: PixelGrid, position, normal, kind_real, stride: int = CURVAT
     block's value.
     """
     if stride > 1:
-        coarse = PixelGrid(-(-grid.height // stride), -(-grid.width // stride))
-        col, row = coarse.coords
-        sample = mi.UInt32(row * stride * grid.width + col * stride)  # each coarse pixel's source
-        kappa = _curvature(coarse, *(dr.gather(type(x), x, sample) for x in (position, normal, kind_real)),
+        coarse, sources, back = grid.coarse(stride)
+        kappa = _curvature(coarse, *(dr.gather(type(x), x, sources[0]) for x in (position, normal, kind_real)),
                            (NORMAL_SMOOTHING_PX // stride) | 1, CURVATURE_BASELINE_PX // stride)
-        col, row = grid.coords
-        return dr.gather(mi.Float, kappa, mi.UInt32((row // stride) * coarse.width + col // stride))
+        return dr.gather(mi.Float, kappa, back)
     return _curvature(grid, position, normal, kind_real, NORMAL_SMOOTHING_PX, CURVATURE_BASELINE_PX)
 
 
@@ -432,6 +441,7 @@ def _curvature(grid: PixelGrid, position, normal, kind_real, smoothing_px: int, 
 
 
 LAMBDA_SMOOTHING_PX = 5
+LAMBDA_STRIDE = 2  # see occluder_slopes
 
 
 def occluder_slopes(grid: PixelGrid, lambda_max: dict) -> dict:
@@ -440,8 +450,16 @@ def occluder_slopes(grid: PixelGrid, lambda_max: dict) -> dict:
 
     A pixel's maximum over 16 rays is a noisy statistic (one grazing ray that meets a bump
     of the depth map sets it), so lambda is averaged over 5 x 5 pixels (a median was
-    measured no better, 0.00648 vs 0.00665 composite RMSE on the demo).
+    measured no better, 0.00648 vs 0.00665 composite RMSE on the demo); with LAMBDA_STRIDE
+    = 2, over the 2 x 2 blocks' means, 3 x 3 of them (6 x 6 pixels), each pixel taking its
+    block's value (the stage 0.98 x; seeds 1-3, ratio to unfiltered 1024, glossy / desk /
+    sun 0.990 / 0.863 / 0.913 -> 0.988 / 0.862 / 0.913).
     """
+    if LAMBDA_STRIDE > 1:
+        coarse, sources, back = grid.coarse(LAMBDA_STRIDE)
+        means = [sum(dr.gather(mi.Float, x, j) for j in sources) / len(sources) for x in lambda_max.values()]
+        boxed = coarse.box(means, (LAMBDA_SMOOTHING_PX // LAMBDA_STRIDE) | 1)
+        return dict(zip(lambda_max, (dr.gather(mi.Float, x, back) for x in boxed)))
     return dict(zip(lambda_max, grid.box(list(lambda_max.values()), LAMBDA_SMOOTHING_PX)))
 
 
