@@ -47,17 +47,19 @@ environment along the mirror direction: the environment's reflection is taken ou
 occlusion and the reflected real scene are left; glossy 0.00573 -> 0.00495 (its normal
 kernel kept: k = 0.5 / 0.7 / 1.5 measured 0.00506 / 0.00495 / 0.00547). Its sampling noise
 is then cancelled by a control variate, the same samples unoccluded
-(``glossy_control_variate``, docs/fourier.md): glossy 0.00481 -> 0.00451. Since, L_glossy and
-its control variate are demodulated by the control variate's own expectation,
-``L_glossy_expected`` (k_s n . V(r) over the pixel's samples, which has the cosine and k_s
-that G(r) left out): the demodulated control variate then averages to exactly 1 under any
-kernel. Seeds 1-3, ratio to unfiltered 1024 on the glossy scene: by G(r), k = 0.5, 1.034;
-by the expectation, k = 0.3 / 0.4 / 0.5 / 1 / 2 / 5: 1.028 / 1.023 / 1.026 / 1.14 / 1.62 /
-2.54 (what the normal kernel keeps apart is the reflected scene, not the environment); with
-the symmetric cut below, by G(r) 1.019, by the expectation k = 0.4 / 0.5 1.009 / 1.012 (the
-silhouettes' share of the squared error 1.46 -> 1.13). k = 0.5: the ground-truth scenes'
-filter error (seeds 1-4, from mixray's converged answer, desk / outdoor / curved) at k = 0.3
-/ 0.4 / 0.5: 0.0077 / 0.0071 / 0.0068, 0.0094 / 0.0091 / 0.0089, 0.0062 / 0.0057 / 0.0054.
+(``glossy_control_variate``, docs/fourier.md): glossy 0.00481 -> 0.00451. Since then
+L_glossy's environment part and its control variate are demodulated by the control
+variate's own expectation, ``L_glossy_expected`` (k_s n . V(r) over the pixel's samples,
+which has the cosine and k_s that G(r) left out): the demodulated control variate averages
+to exactly 1 under any kernel; its part from the scene is filtered apart (``SCENE_PARTS``).
+Seeds 1-3, ratio to unfiltered 1024 on the glossy scene (before the split): by G(r), k =
+0.5, 1.034; by the expectation, k = 0.3 / 0.4 / 0.5 / 1 / 2 / 5: 1.028 / 1.023 / 1.026 / 1.14
+/ 1.62 / 2.54 (the normal kernel keeps apart the reflected scene and the occlusion, which
+turn with the normal); with the symmetric cut below, by G(r) 1.019, by the expectation k =
+0.4 / 0.5 1.009 / 1.012 (the silhouettes' share of the squared error 1.46 -> 1.13). k = 0.5:
+the ground-truth scenes' filter error (seeds 1-4, from mixray's converged answer, desk /
+outdoor / curved) at k = 0.3 / 0.4 / 0.5: 0.0077 / 0.0071 / 0.0068, 0.0094 / 0.0091 /
+0.0089, 0.0062 / 0.0057 / 0.0054.
 
 Filter: per quantity a world-space Gaussian of standard deviation sigma = c / Omega. The
 response exp(-(sigma omega)^2 / 2) is exp(-c^2 / 2) at the estimate Omega; the estimate
