@@ -238,6 +238,20 @@ def test_symmetric_reach_is_the_shorter_unbroken_run():
         assert np.array_equal(np.asarray(windowed).reshape(h, w), want)
 
 
+def test_coarse_grid_blocks_cover_each_pixel_once():
+    """PixelGrid.coarse on odd sides: each pixel's block (``back``) lists it among its
+    sources, the first source is the block's top-left, and the sources stay in the image."""
+    h, w = 7, 11
+    coarse, sources, back = PixelGrid(h, w).coarse(2)
+    assert (coarse.height, coarse.width) == (4, 6)
+    src = np.stack([np.asarray(j) for j in sources], 1)  # coarse pixel x its block's pixels
+    assert src.max() < h * w
+    back = np.asarray(back)
+    assert all(p in src[back[p]] for p in range(h * w))
+    rows, cols = np.divmod(np.arange(coarse.height * coarse.width), coarse.width)
+    assert np.array_equal(src[:, 0], 2 * rows * w + 2 * cols)
+
+
 def test_curvature_of_a_sphere_is_one_over_radius():
     h = w = 64
     v, u = np.mgrid[0:h, 0:w]

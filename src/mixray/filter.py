@@ -443,24 +443,24 @@ def _curvature(grid: PixelGrid, position, normal, kind_real, smoothing_px: int, 
 
 
 LAMBDA_SMOOTHING_PX = 5
-LAMBDA_STRIDE = 2  # see occluder_slopes
+LAMBDA_STRIDE = 2  # occluder_slopes on 2 x 2 blocks
 
 
-def occluder_slopes(grid: PixelGrid, lambda_max: dict) -> dict:
+def occluder_slopes(grid: PixelGrid, lambda_max: dict, stride: int = LAMBDA_STRIDE) -> dict:
     """lambda (1 / m, mi.Float) per pixel from each buffer of max over rays of cos^2(theta) / z
     (the flatland cos^2(theta_occ) / z of each ray that hit; 0 where none did).
 
     A pixel's maximum over 16 rays is a noisy statistic (one grazing ray that meets a bump
     of the depth map sets it), so lambda is averaged over 5 x 5 pixels (a median was
-    measured no better, 0.00648 vs 0.00665 composite RMSE on the demo); with LAMBDA_STRIDE
-    = 2, over the 2 x 2 blocks' means, 3 x 3 of them (6 x 6 pixels), each pixel taking its
+    measured no better, 0.00648 vs 0.00665 composite RMSE on the demo); with ``stride`` 2
+    (LAMBDA_STRIDE), over the 2 x 2 blocks' means, 3 x 3 of them (6 x 6 pixels), each pixel taking its
     block's value (the stage 0.98 x; seeds 1-3, ratio to unfiltered 1024, glossy / desk /
     sun 0.990 / 0.863 / 0.913 -> 0.988 / 0.862 / 0.913).
     """
-    if LAMBDA_STRIDE > 1:
-        coarse, sources, back = grid.coarse(LAMBDA_STRIDE)
+    if stride > 1:
+        coarse, sources, back = grid.coarse(stride)
         means = [sum(dr.gather(mi.Float, x, j) for j in sources) / len(sources) for x in lambda_max.values()]
-        boxed = coarse.box(means, (LAMBDA_SMOOTHING_PX // LAMBDA_STRIDE) | 1)
+        boxed = coarse.box(means, (LAMBDA_SMOOTHING_PX // stride) | 1)
         return dict(zip(lambda_max, (dr.gather(mi.Float, x, back) for x in boxed)))
     return dict(zip(lambda_max, grid.box(list(lambda_max.values()), LAMBDA_SMOOTHING_PX)))
 
