@@ -795,8 +795,15 @@ class AxisAlignedFilter:
         # between the normals (1 - cos = angle^2 / 2) of standard deviation k / B_n (rad).
         inv2var = _per_array(sig_px, lambda sig: 0.5 / dr.square(dr.maximum(sig * metres_per_px, 1e-9)))
         width = {k: s.normal_width_glossy if BUFFER_BANDS[k][0] == "glossy" else s.normal_width for k in BUFFER_BANDS}
-        falloff = {k: (angular[k] / width[k]) ** 2 if isinstance(angular[k], float) else dr.square(angular[k] / width[k])
-                   for k in BUFFER_BANDS}
+        # One falloff array per normal band and width, so that buffers of one kernel share
+        # their weights in the passes (e.g. L_glossy's parts and its control variate).
+        per_kernel = {}
+        for k in BUFFER_BANDS:
+            key = (id(angular[k]), width[k])
+            if key not in per_kernel:
+                b_n = angular[k]
+                per_kernel[key] = (b_n / width[k]) ** 2 if isinstance(b_n, float) else dr.square(b_n / width[k])
+        falloff = {k: per_kernel[id(angular[k]), width[k]] for k in BUFFER_BANDS}
         m = inputs["M"]
         cover = inputs.get("coverage", m)
         filled = {}
@@ -828,12 +835,21 @@ class AxisAlignedFilter:
             dr.eval(values, sun)  # the kinds before: evaluated once here, not again in each consumer
             window = Window.around(grid, region[kind])
             local = window.crop if window else (lambda x: x)
+            cropped = {}  # a kernel array shared by buffers is cropped once, and stays shared
+
+            def local_kernel(x):
+                if isinstance(x, float):
+                    return x
+                if id(x) not in cropped:
+                    cropped[id(x)] = local(x)
+                return cropped[id(x)]
+
             local_inputs = {k: local(inputs[k]) for k in (f"position_{suffix}", f"normal_{suffix}", "phong_exponent",
                                                           "L_glossy_expected")}
             out, sun_out, reached = self._filter_kind(
                 window.grid if window else grid, local_inputs, {k: [local(c) for c in values[k]] for k in names},
                 {k: [local(c) for c in sun[k]] for k in names if k in sun},
-                [(local(inv2var[k]), falloff[k] if isinstance(falloff[k], float) else local(falloff[k])) for k in names],
+                [(local_kernel(inv2var[k]), local_kernel(falloff[k])) for k in names],
                 local(functools.reduce(dr.maximum, [sig_px[k] for k in names])), local(metres_per_px),
                 local(holds), local(centres), [x if isinstance(x, int) else local(x) for x in reaches], kind, names, suffix,
                 cam)
