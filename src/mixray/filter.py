@@ -834,25 +834,23 @@ class AxisAlignedFilter:
             # kind, so nothing outside can reach in (its full-image work took ~5 ms).
             dr.eval(values, sun)  # the kinds before: evaluated once here, not again in each consumer
             window = Window.around(grid, region[kind])
-            local = window.crop if window else (lambda x: x)
-            cropped = {}  # a kernel array shared by buffers is cropped once, and stays shared
+            cropped = {}  # id -> (array, its crop): a kernel shared by buffers stays shared
 
-            def local_kernel(x):
-                if isinstance(x, float):
+            def local(x):
+                if window is None or isinstance(x, (int, float)):
                     return x
                 if id(x) not in cropped:
-                    cropped[id(x)] = local(x)
-                return cropped[id(x)]
+                    cropped[id(x)] = (x, window.crop(x))  # holding x: its id is not reused
+                return cropped[id(x)][1]
 
             local_inputs = {k: local(inputs[k]) for k in (f"position_{suffix}", f"normal_{suffix}", "phong_exponent",
                                                           "L_glossy_expected")}
             out, sun_out, reached = self._filter_kind(
                 window.grid if window else grid, local_inputs, {k: [local(c) for c in values[k]] for k in names},
                 {k: [local(c) for c in sun[k]] for k in names if k in sun},
-                [(local_kernel(inv2var[k]), local_kernel(falloff[k])) for k in names],
+                [(local(inv2var[k]), local(falloff[k])) for k in names],
                 local(functools.reduce(dr.maximum, [sig_px[k] for k in names])), local(metres_per_px),
-                local(holds), local(centres), [x if isinstance(x, int) else local(x) for x in reaches], kind, names, suffix,
-                cam)
+                local(holds), local(centres), [local(x) for x in reaches], kind, names, suffix, cam)
             put = (lambda x, full: window.uncrop(x, full)) if window else (lambda x, full: x)
             values.update({k: [put(x, full) for x, full in zip(out[k], values[k])] for k in names})
             sun.update({k: [put(x, full) for x, full in zip(sun_out[k], sun[k])] for k in sun_out})
