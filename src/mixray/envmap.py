@@ -298,8 +298,9 @@ class EnvTable:
 
 
 class DirectionGrid:
-    """A function of world direction tabulated on ``rows`` x 2 ``rows`` texel centres over
-    (theta = acos(d_z), phi = atan2(d_y, d_x)) and looked up bilinearly (phi wraps)."""
+    """The layout of a function of world direction tabulated on ``rows`` x 2 ``rows`` texel
+    centres over (theta = acos(d_z), phi = atan2(d_y, d_x)) and looked up bilinearly (phi
+    wraps)."""
 
     def __init__(self, rows: int):
         self.rows, self.cols = rows, 2 * rows
@@ -310,13 +311,6 @@ class DirectionGrid:
         phi = (np.arange(self.cols) + 0.5) / self.cols * 2 * np.pi - np.pi
         t, p = np.meshgrid(theta, phi, indexing="ij")
         return np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], -1).reshape(-1, 3)
-
-    def set_values(self, values: np.ndarray) -> None:
-        """Texel values, (rows * cols) x 3, in ``directions`` order."""
-        import mitsuba as mi
-
-        self.max = float(values.max())
-        self.values = mi.Float(values.astype(np.float32).ravel())
 
     def bilinear(self, d) -> list:
         """The four texels around world unit directions (mi.Vector3f) with their bilinear
@@ -332,12 +326,6 @@ class DirectionGrid:
         rows = [(mi.UInt32(dr.clip(mi.Int32(y0) + k, 0, self.rows - 1)), w) for k, w in ((0, 1 - ty), (1, ty))]
         return [(r * self.cols + c, wr * wc) for r, wr in rows for c, wc in cols]
 
-    def __call__(self, d):
-        """The tabulated function (mi.Color3f) along world unit directions (mi.Vector3f)."""
-        import drjit as dr
-        import mitsuba as mi
-
-        return sum(w * dr.gather(mi.Color3f, self.values, i) for i, w in self.bilinear(d))
 
 
 class IrradianceMap(DirectionGrid):
@@ -350,10 +338,21 @@ class IrradianceMap(DirectionGrid):
     def __init__(self, table: EnvTable, below_luminance: float = np.inf):
         """``below_luminance``: only the entries of lower luminance count (the rest of a map
         whose sun the tracer returns apart)."""
+        import mitsuba as mi
+
         super().__init__(32)
         dirs, radiance, pdf = table.to_numpy()
         counted = (radiance @ LUMINANCE < below_luminance)[:, None]
-        self.set_values(np.maximum(self.directions() @ dirs.T, 0.0) @ (radiance * counted / pdf[:, None]) / table.size)
+        values = np.maximum(self.directions() @ dirs.T, 0.0) @ (radiance * counted / pdf[:, None]) / table.size
+        self.max = float(values.max())
+        self.values = mi.Float(values.astype(np.float32).ravel())  # texels in ``directions`` order
+
+    def __call__(self, n):
+        """D(n) (mi.Color3f) for world unit normals (mi.Vector3f)."""
+        import drjit as dr
+        import mitsuba as mi
+
+        return sum(w * dr.gather(mi.Color3f, self.values, i) for i, w in self.bilinear(n))
 
 
 class GlossyMap(DirectionGrid):
