@@ -15,8 +15,9 @@ import time
 import numpy as np
 
 import mixray  # noqa: F401  (sets up libLLVM before mitsuba loads)
-from mixray import backend, groundtruth
-from mixray.capture import pose_to_matrix
+from mixray import backend
+from mixray.eval import groundtruth
+from mixray.render.camera import pose_to_matrix
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 

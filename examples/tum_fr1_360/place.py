@@ -14,9 +14,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 import mixray  # noqa: F401  (sets up libLLVM before mitsuba loads)
-from mixray.capture import load_depth
-from mixray.realworld import backproject
-from mixray.sequence import TUM_INTRINSICS, load_tum_sequence
+from mixray.render.capture import load_depth
+from mixray.render.camera import backproject
+from mixray.sequence.loaders import TUM_INTRINSICS, load_tum_sequence
 
 INTR = TUM_INTRINSICS["freiburg1"]
 SPOT_FOOT_Y = -0.74  # lowest y of spot.obj (its hooves)

@@ -11,20 +11,12 @@ from typing import Optional
 
 import typer
 
+from .io.atomic import write_json
+
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Physically based mixed-reality rendering of RGB-D captures with virtual objects.")
 
 DEVICE_HELP = "Compute backend: 'cpu' (Dr.Jit LLVM, Embree) or 'cuda' (Dr.Jit CUDA, OptiX)."
-
-
-def demo_scene_path() -> Path:
-    """The bundled demo scene, examples/desk/scene.toml in the repository."""
-    path = Path(__file__).resolve().parents[2] / "examples" / "desk" / "scene.toml"
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"the demo scene is not at {path}: run mixray from a clone of the repository "
-            "installed with `pip install -e .` (the demo data lives in examples/desk)")
-    return path
 
 
 def _fail(message: str, code: int = 2):
@@ -37,28 +29,30 @@ def run_scene(scene_path: Path, out: Path, seed: Optional[int], filtered: bool, 
     from tqdm import tqdm
 
     from . import backend
+    from .errors import InputError
 
     try:
         backend.use(device)
     except backend.BackendError as exc:
         _fail(str(exc))
-    import mixray
-    from .outputs import write_frame
+    from .io.scene_file import load_scene
+    from .render.outputs import write_frame
+    from .render.pipeline import Renderer
 
     steps = ["load scene", "set up map, environment, meshes", "trace, filter, composite", "write outputs"]
     bar = tqdm(total=len(steps), desc=steps[0], unit="stage", file=sys.stderr, disable=None)
     try:
         t0 = time.perf_counter()
-        scene = mixray.load_scene(scene_path)
+        scene = load_scene(scene_path)
         t_load = time.perf_counter() - t0
         bar.update(1)
         bar.set_description(steps[1])
         surface = None
         if scene.sequence is not None and scene.sequence.fusion is not None:
-            from .render_seq import frame_surface, fuse
+            from .sequence.batch import frame_surface, fuse
 
             _, surface, _ = frame_surface(scene, 0, fuse(scene)[0])  # the sequence's first frame, fused
-        renderer = mixray.Renderer(scene, surface=surface)
+        renderer = Renderer(scene, surface=surface)
         bar.update(1)
         bar.set_description(steps[2])
         frame = renderer.render(seed=seed, filtered=filtered)
@@ -72,7 +66,7 @@ def run_scene(scene_path: Path, out: Path, seed: Optional[int], filtered: bool, 
         t0 = time.perf_counter()
         write_frame(frame, str(out), report)
         bar.update(1)
-    except mixray.InputError as exc:
+    except InputError as exc:
         bar.close()
         _fail(str(exc))
     bar.close()
@@ -115,7 +109,7 @@ def render_seq(
     """
     from . import backend
     from .errors import InputError
-    from .render_seq import render_sequence
+    from .sequence.batch import render_sequence
 
     try:
         report = render_sequence(str(scene), str(out), frames, workers, ray_address, device, fps)
@@ -139,11 +133,9 @@ def demo(
 
     Example: mixray demo --out out/demo
     """
-    try:
-        path = demo_scene_path()
-    except FileNotFoundError as exc:
-        _fail(str(exc))
-    run_scene(path, out, None, True, device)
+    from .io.bundled import demo_scene_path
+
+    run_scene(demo_scene_path(), out, None, True, device)
 
 
 @app.command()
@@ -153,21 +145,25 @@ def bench(
     repeats: int = typer.Option(5, help="Warm frames to time (the median is reported)."),
     device: str = typer.Option("cpu", help=DEVICE_HELP),
     peer: bool = typer.Option(True, help="Also time Mitsuba's path integrator on a mesh of the depth map."),
+    profile: bool = typer.Option(False, "--profile", help="Also time each section of the tracer and the filter "
+                                 "(synchronised: a profiled frame is slower than an unprofiled one)."),
 ):
     """Time the demo frame at 640x480, 4x4 samples, against the ray-tracing ceiling and a peer.
 
-    Example: mixray bench --json out/bench.json --repeats 5
+    Example: mixray bench --json out/bench.json --repeats 5 --profile
     """
     from . import backend
-    from .bench import run_bench
+    from .errors import InputError
+    from .eval.bench import run_bench
+    from .io.bundled import demo_scene_path
 
     try:
         backend.use(device)
-        result = run_bench(scene or demo_scene_path(), repeats=repeats, peer=peer)
-    except (backend.BackendError, FileNotFoundError) as exc:
+        result = run_bench(scene or demo_scene_path(), repeats=repeats, peer=peer, profile=profile)
+    except (backend.BackendError, InputError) as exc:
         _fail(str(exc))
     result["device"] = device
-    _write_json(json_path, result)
+    write_json(json_path, result)
     typer.echo(json.dumps(result, indent=2))
 
 
@@ -181,36 +177,42 @@ def eval_truth(
     scenes: str = typer.Option("desk,outdoor,curved", help="Comma-separated ground-truth scenes."),
     repeats: int = typer.Option(3, min=1, help="Warm repeats per timing (the median is reported)."),
     max_spp: int = typer.Option(1024, min=1, help="Largest spp of the path-tracing convergence curve."),
+    data: Path = typer.Option(Path("examples/groundtruth"), "--data",
+                              help="Folder of the ground-truth scenes (examples/groundtruth in the repository)."),
 ):
     """Compare mixray with Mitsuba path tracing (and OIDN) against path-traced ground truth.
 
-    Scenes and their cached ground truth live in examples/groundtruth (regenerate with
-    python examples/groundtruth/build.py).
+    The scenes and their cached ground truth live in the repository's examples/groundtruth
+    (regenerate with python examples/groundtruth/build.py).
 
-    Example: mixray eval --json out/eval.json --report out/eval
+    Example: mixray eval --data examples/groundtruth --json out/eval.json --report out/eval
     """
     from tqdm import tqdm
 
     from . import backend
-    from .eval_groundtruth import GROUNDTRUTH_DIR, evaluate, plot_scene, write_report
+    from .errors import InputError
+    from .eval.accuracy import evaluate, plot_scene, scene_folder, write_report
+    from .eval.groundtruth import SCENES
 
     backend.use("cpu")
     names = [n.strip() for n in scenes.split(",") if n.strip()]
-    from .groundtruth import SCENES
-
     unknown = [n for n in names if n not in SCENES]
     if unknown:
         _fail(f"--scenes: unknown scene {unknown[0]!r}; known: {sorted(SCENES)}")
+    try:
+        folders = {n: scene_folder(str(data), n) for n in names}
+    except InputError as exc:
+        _fail(str(exc))
     report.mkdir(parents=True, exist_ok=True)
     results = {}
     bar = tqdm(names, desc="scenes", unit="scene", file=sys.stderr, disable=None)
     for name in bar:
-        results[name] = evaluate(name, os.path.join(GROUNDTRUTH_DIR, name), repeats, max_spp, bar.set_description)
+        results[name] = evaluate(name, folders[name], repeats, max_spp, bar.set_description)
         plot_scene(name, results[name], str(report))
     machine = f"{os.cpu_count()} CPU cores, Dr.Jit {backend.VARIANTS['cpu']}"
     write_report(results, str(report), machine)
     out = {"machine": machine, "scenes": {n: {k: v for k, v in r.items() if k != "images"} for n, r in results.items()}}
-    _write_json(json_path, out)
+    write_json(json_path, out)
     typer.echo(json.dumps({n: {"equal_quality_speedup": r["equal_quality_speedup"],
                                "rmse_filtered16": r["methods"]["mixray_filtered16"]["rmse"],
                                "method_error_rmse": r["method_error_rmse"]} for n, r in results.items()}, indent=2))
@@ -223,40 +225,51 @@ def eval_filter(
     scenes: str = typer.Option(",".join(EVAL_SCENES), help="Comma-separated: desk, sun, glossy (variants of the demo)."),
     reference_spp: int = typer.Option(4096, help="Samples per pixel of the converged reference."),
     repeats: int = typer.Option(5, help="Timed runs of the filter and of OIDN (medians)."),
+    seeds: str = typer.Option("0", help="Seeds of the 16-spp frames: 'A', 'A-B' or 'A,B,C'; with several, "
+                              "per seed the ratio to unfiltered 1024 spp and its mean."),
 ):
     """Filtered 16 spp against unfiltered 16 / 1024 spp and OIDN, vs a converged reference.
 
-    Example: mixray eval-filter --json out/eval_filter.json --scenes desk,sun,glossy
+    Example: mixray eval-filter --json out/eval_filter.json --scenes desk,sun,glossy --seeds 1-3
     """
     from tqdm import tqdm
 
-    import mixray
+    from .eval.filter_quality import evaluate_scene, save_panels
+    from .io.bundled import demo_folder
+    from .io.scene_file import load_scene
 
-    from .evaluation import evaluate_scene, save_panels
-
-    os.makedirs(plots, exist_ok=True)
-    folder = demo_scene_path().parent
-    result = {"scenes": {}}
-    for name in [s.strip() for s in scenes.split(",") if s.strip()]:
+    names = [s.strip() for s in scenes.split(",") if s.strip()]
+    for name in names:
         if name not in EVAL_SCENES:
             _fail(f"--scenes: unknown scene {name!r}; choose from {sorted(EVAL_SCENES)}")
-        scene = mixray.load_scene(folder / EVAL_SCENES[name])
-        res = evaluate_scene(scene, reference_spp, repeats,
+    seed_list = _parse_seeds(seeds)
+    os.makedirs(plots, exist_ok=True)
+    result = {"scenes": {}, "seeds": seed_list}
+    for name in names:
+        scene = load_scene(demo_folder() / EVAL_SCENES[name])
+        res = evaluate_scene(scene, reference_spp, repeats, seeds=seed_list,
                              progress=lambda it, n=name: tqdm(it, desc=f"{n} frames", file=sys.stderr))
         res["panels"] = save_panels(name, res.pop("images"), str(plots))
         result["scenes"][name] = res
+        ratio = f", mean ratio to unfiltered1024 {res['ratio_to_unfiltered1024_mean']:.3f}" if "per_seed" in res else ""
         typer.echo(f"{name}: rmse unfiltered16 {res['rmse_unfiltered16']:.4g}, filtered16 {res['rmse_filtered16']:.4g}, "
                    f"oidn16 {res['rmse_oidn16']:.4g}, unfiltered1024 {res['rmse_unfiltered1024']:.4g}, "
-                   f"equal-quality {res['equal_quality_spp']:.0f} spp, filter {res['filter_s_median'] * 1e3:.0f} ms")
-    _write_json(json_path, result)
+                   f"equal-quality {res['equal_quality_spp']:.0f} spp, filter {res['filter_s_median'] * 1e3:.0f} ms{ratio}")
+    write_json(json_path, result)
 
 
-def _write_json(path: Path, data: dict) -> None:
-    os.makedirs(path.parent if str(path.parent) else ".", exist_ok=True)
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as fh:
-        json.dump(data, fh, indent=2, default=float)
-    os.replace(tmp, path)
+def _parse_seeds(text: str) -> list[int]:
+    """'3' -> [3], '1-3' -> [1, 2, 3], '0,5' -> [0, 5]; a bad list fails with the option's name."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            a, _, b = part.strip().partition("-")
+            seeds += list(range(int(a), int(b) + 1)) if b else [int(a)]
+    except ValueError:
+        _fail(f"--seeds: expected 'A', 'A-B' or 'A,B,...' of non-negative integers, got {text!r}")
+    if not seeds or min(seeds) < 0:
+        _fail(f"--seeds: expected non-negative seeds, got {text!r}")
+    return seeds
 
 
 @app.command()
@@ -272,7 +285,7 @@ def flatland(
     """
     from tqdm import tqdm
 
-    from . import flatland as fl
+    from .analysis import flatland as fl
 
     os.makedirs(plots, exist_ok=True)
     fig2 = fl.analyse(fl.FIG2)
@@ -287,7 +300,7 @@ def flatland(
                             "estimate": r["estimate"]} for r in summary["results"]],
         "rule": "band = smallest B holding 99 % (b95: 95 %) of the non-DC power; the same rule for Be, Bf, Brho",
     }
-    _write_json(json_path, result)
+    write_json(json_path, result)
     typer.echo(json.dumps({"fig2": result["fig2"], "random": result["random"]}, indent=2, default=float))
 
 

@@ -1,0 +1,217 @@
+#!/usr/bin/env python3
+"""Rewrite README.md's results table from the benchmark JSON files committed under docs/.
+
+    python3 scripts/results_table.py           # rewrite the table between the markers
+    python3 scripts/results_table.py --check   # exit 1 if README.md is out of date
+
+The table sits between ``<!-- results:begin -->`` and ``<!-- results:end -->``. Its rows
+come from ``docs/eval_filter.json`` (``mixray eval-filter``) and, where they exist,
+``docs/eval.json`` (``mixray eval``) and ``docs/bench.json`` (``mixray bench``); a missing
+file leaves its rows out. Each table is followed by a line naming the command and the file.
+Standard library only (Python 3.11).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+
+# The commands that write the committed files (docs/benchmarks.md).
+COMMANDS = {
+    "eval_filter.json": "mixray eval-filter --json docs/eval_filter.json --plots docs --repeats 15",
+    "eval.json": "mixray eval --data examples/groundtruth --json docs/eval.json --report docs/eval",
+    "bench.json": "mixray bench --json docs/bench.json",
+}
+# eval-filter's scenes (variants of the demo); eval's ground-truth scenes keep their names.
+FILTER_SCENES = {"desk": "desk (demo)", "sun": "sun (quarry_01)", "glossy": "glossy Spot"}
+
+
+def _load(docs: Path, name: str) -> dict | None:
+    path = docs / name
+    if not path.is_file():
+        return None
+    with open(path, encoding="utf-8") as fh:
+        return json.load(fh)
+
+
+def _num(x, digits: int = 3) -> str:
+    """``digits`` significant figures (trailing zeros kept), or a dash for a missing value."""
+    if x is None:
+        return "-"
+    text = f"{float(x):#.{digits}g}"
+    return text.removesuffix(".")
+
+
+def _seconds(x) -> str:
+    return "-" if x is None else f"{float(x):.3f} s"
+
+
+def _seed_text(seeds: list[int]) -> str:
+    """eval-filter's --seeds argument for a list of seeds: 'A-B' when consecutive, else 'A,B,C'."""
+    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ",".join(str(x) for x in seeds)
+
+
+def _machine(data: dict) -> str:
+    if data.get("machine"):
+        return f" Machine: {data['machine']}."
+    return f" Backend: {data['variant']}." if data.get("variant") else ""
+
+
+def eval_filter_table(data: dict) -> list[str]:
+    columns = [
+        "scene",
+        "**filtered 16**",
+        "unfiltered 16",
+        "unfiltered 1024",
+        "OIDN 16",
+        "filtered 16 / unfiltered 1024",
+        "filter time",
+    ]
+    seeds = data.get("seeds") or [0]
+    several = len(seeds) > 1  # eval-filter --seeds: a mean ratio over them per scene
+    if several:
+        columns.insert(-1, f"mean ratio, seeds {_seed_text(seeds)}")
+    rows = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    spp, noise = set(), []
+    for key, s in data["scenes"].items():
+        f16, u1024 = s["rmse_filtered16"], s["rmse_unfiltered1024"]
+        mean = f"| {s['ratio_to_unfiltered1024_mean']:.3f} " if several else ""
+        rows.append(
+            f"| {FILTER_SCENES.get(key, key)} | **{_num(f16)}** | {_num(s['rmse_unfiltered16'])} "
+            f"| {_num(u1024)} | {_num(s.get('rmse_oidn16'))} | **{f16 / u1024:.3f}** "
+            f"{mean}| {_seconds(s.get('filter_s_median'))} |"
+        )
+        spp.add(s.get("reference_spp"))
+        if s.get("reference_noise_rmse") is not None:
+            noise.append(s["reference_noise_rmse"])
+    ref = "/".join(str(x) for x in sorted(x for x in spp if x)) or "?"
+    res = {tuple(s["resolution"]) for s in data["scenes"].values() if s.get("resolution")}
+    size = " / ".join(f"{w} x {h}" for w, h in sorted(res)) or "640 x 480"
+    noise_text = f" (its own noise: {_num(min(noise), 2)}-{_num(max(noise), 2)} RMSE)" if noise else ""
+    command = COMMANDS["eval_filter.json"] + (f" --seeds {_seed_text(seeds)}" if several else "")
+    note = (
+        f"Composite RMSE (camera units, {size}) against a {ref}-spp reference of the same tracer{noise_text}; "
+        f"seed {seeds[0]}; filter time: warm median of the filter stage alone."
+        f"{_machine(data)} `{command}` → `docs/eval_filter.json`."
+    )
+    rows += ["", note]
+    return rows
+
+
+def eval_table(data: dict) -> list[str]:
+    rows = [
+        "| scene | filtered 16 vs truth | filter error | method error | equal-quality speed-up | frame time |",
+        "|---|---|---|---|---|---|",
+    ]
+    for key, s in data["scenes"].items():
+        ours = s["methods"]["mixray_filtered16"]
+        rows.append(
+            f"| {key} | {_num(ours['rmse'])} | {_num(s.get('filter_error_rmse'))} "
+            f"| {_num(s.get('method_error_rmse'))} | {_num(s.get('equal_quality_speedup'), 2)}x "
+            f"| {_seconds(ours.get('time_s'))} |"
+        )
+    res = {tuple(s["resolution"]) for s in data["scenes"].values() if s.get("resolution")}
+    size = ", " + " / ".join(f"{w} x {h}" for w, h in sorted(res)) if res else ""
+    note = (
+        f"RMSE against path-traced ground truth (environment units{size}); filter error: filtered 16 against "
+        "mixray's converged answer; method error: that answer against the truth."
+        f"{_machine(data)} `{COMMANDS['eval.json']}` → `docs/eval.json`."
+    )
+    rows += ["", note]
+    return rows
+
+
+def bench_table(data: dict) -> list[str]:
+    stages = data.get("stages_s", {})
+    w, h = data.get("resolution", ["?", "?"])
+    cells = [
+        _seconds(data.get("frame_s_median")),
+        *(_seconds(stages.get(k)) for k in ("trace", "filter", "composite")),
+        _seconds(data.get("peer_path16_s")),
+        _num(data.get("frame_vs_peer"), 2),
+    ]
+    note = (
+        f"Warm medians over {data.get('repeats', '?')} frames of the demo at {w} x {h}."
+        f"{_machine(data)} `{COMMANDS['bench.json']}` → `docs/bench.json`."
+    )
+    return [
+        "| frame | trace | filter | composite | Mitsuba path, 16 spp | frame / path |",
+        "|---|---|---|---|---|---|",
+        "| " + " | ".join(cells) + " |",
+        "",
+        note,
+    ]
+
+
+def results_block(docs: Path) -> str:
+    """The Markdown between the markers (without them)."""
+    parts = []
+    for name, table in (
+        ("eval_filter.json", eval_filter_table),
+        ("eval.json", eval_table),
+        ("bench.json", bench_table),
+    ):
+        data = _load(docs, name)
+        if data is not None:
+            parts.append("\n".join(table(data)))
+    if not parts:
+        parts.append("No benchmark JSON under docs/ yet (see docs/benchmarks.md).")
+    note = "<!-- generated by scripts/results_table.py from docs/*.json: do not edit by hand -->"
+    return "\n".join([note, "", "\n\n".join(parts), ""])
+
+
+def updated_readme(text: str, block: str) -> str:
+    start, end = text.find(BEGIN), text.find(END)
+    if start < 0 or end < start:
+        raise ValueError(f"README has no {BEGIN} ... {END} markers")
+    return text[: start + len(BEGIN)] + "\n" + block + text[end:]
+
+
+def write_atomically(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.chmod(tmp, os.stat(path).st_mode & 0o777 if path.exists() else 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="exit 1 if README.md is out of date, write nothing")
+    ap.add_argument("--readme", type=Path, default=ROOT / "README.md")
+    ap.add_argument("--docs", type=Path, default=ROOT / "docs")
+    args = ap.parse_args(argv)
+
+    text = args.readme.read_text(encoding="utf-8")
+    try:
+        new = updated_readme(text, results_block(args.docs))
+    except ValueError as exc:
+        print(f"{args.readme}: {exc}", file=sys.stderr)
+        return 2
+    if args.check:
+        if new != text:
+            print(f"{args.readme}: results table out of date; run python3 scripts/results_table.py", file=sys.stderr)
+            return 1
+        return 0
+    if new != text:
+        write_atomically(args.readme, new)
+        print(f"{args.readme}: results table rewritten")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,163 @@
+"""Mitsuba peer scenes, what bench and eval compare mixray with: the capture's camera as a
+Mitsuba sensor, the environment as an emitter, the modified Phong BSDF as a plugin, and the
+depth map as a triangle mesh.
+
+Phong: Mitsuba has no modified-Phong BSDF, so ``mixray_phong`` implements the tracer's, f =
+k_d / pi + k_s (n + 2) / (2 pi) cos^n(alpha), alpha between the light direction and the
+mirror of the view direction, sampled as a mixture of the cosine and the lobe (half and
+half: the peers only need to be unbiased).
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..render.camera import Intrinsics, backproject
+from ..render.virtual import load_shape
+
+NEAR_CLIP_M = 0.01  # Mitsuba's rays start on this z plane: its distances are t - near / d_z
+
+
+def mitsuba_sensor(intr: Intrinsics, cam_to_world: np.ndarray, width: int, height: int, spp: int) -> dict:
+    """A Mitsuba perspective sensor whose pixel (i + 0.5, j + 0.5) sees what our camera ray
+    through pixel centre (i, j) sees."""
+    # OpenCV camera (x right, y down) -> Mitsuba camera (x left, y up): flip x and y.
+    flip = np.diag([-1.0, -1.0, 1.0, 1.0])
+    return {
+        "type": "perspective", "fov_axis": "y", "near_clip": NEAR_CLIP_M, "fov": float(np.degrees(2 * np.arctan(height / (2 * intr.fy)))),
+        "principal_point_offset_x": float((intr.cx + 0.5 - width / 2) / width),
+        "principal_point_offset_y": float((intr.cy + 0.5 - height / 2) / height),
+        "to_world": mi.ScalarTransform4f((np.asarray(cam_to_world) @ flip).tolist()),
+        "film": {"type": "hdrfilm", "width": width, "height": height, "rfilter": {"type": "box"},
+                 "pixel_format": "rgb"},
+        "sampler": {"type": "independent", "sample_count": spp},
+    }
+
+
+def mitsuba_envmap(environment) -> dict:
+    """Mitsuba ``envmap`` emitter of an Environment (Mitsuba's lat-long frame is ours with
+    x and y negated)."""
+    env_to_world = np.eye(4)
+    env_to_world[:3, :3] = environment.env_to_world @ np.diag([-1.0, -1.0, 1.0])
+    return {"type": "envmap", "bitmap": mi.Bitmap(environment.radiance),
+            "to_world": mi.ScalarTransform4f(env_to_world.tolist())}
+
+
+_REGISTERED = False
+
+
+def register_phong() -> None:
+    """Register ``mixray_phong`` with Mitsuba (once per process, after the variant is set)."""
+    global _REGISTERED
+    if _REGISTERED:
+        return
+    class PhongBSDF(mi.BSDF):
+        """Modified Phong: k_d / pi + k_s (n + 2) / (2 pi) cos^n(alpha), front side only."""
+
+        def __init__(self, props):
+            mi.BSDF.__init__(self, props)
+            self.k_d = mi.Color3f(props.get("k_d", mi.ScalarColor3f(0.5)))
+            self.k_s = mi.Color3f(props.get("k_s", mi.ScalarColor3f(0.5)))
+            self.exponent = float(props.get("exponent", 32.0))
+            self.lobe_probability = float(props.get("lobe_probability", 0.5))
+            flags = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
+            self.m_components = [flags]
+            self.m_flags = flags
+
+        def _lobe(self, wi, wo):
+            mirror = mi.Vector3f(-wi.x, -wi.y, wi.z)  # local frame: the normal is +z
+            return dr.power(dr.maximum(dr.dot(mirror, wo), 0.0), self.exponent), mirror
+
+        def _value_pdf(self, si, wo, active):
+            cos_o = mi.Frame3f.cos_theta(wo)
+            front = active & (mi.Frame3f.cos_theta(si.wi) > 0) & (cos_o > 0)
+            lobe, _ = self._lobe(si.wi, wo)
+            f = self.k_d / np.pi + self.k_s * ((self.exponent + 2) / (2 * np.pi) * lobe)
+            pdf = ((1 - self.lobe_probability) * cos_o / np.pi
+                   + self.lobe_probability * (self.exponent + 1) / (2 * np.pi) * lobe)
+            return dr.select(front, f * cos_o, 0.0), dr.select(front, pdf, 0.0)
+
+        def sample(self, ctx, si, sample1, sample2, active=True):
+            _, mirror = self._lobe(si.wi, si.wi)
+            cos_a = dr.power(sample2.x, 1.0 / (self.exponent + 1.0))
+            sin_a = dr.sqrt(dr.maximum(1.0 - cos_a * cos_a, 0.0))
+            phi = 2 * np.pi * sample2.y
+            d_lobe = mi.Frame3f(mirror).to_world(mi.Vector3f(sin_a * dr.cos(phi), sin_a * dr.sin(phi), cos_a))
+            wo = dr.normalize(dr.select(sample1 < self.lobe_probability, d_lobe,
+                                        mi.warp.square_to_cosine_hemisphere(sample2)))
+            value, pdf = self._value_pdf(si, wo, active)
+            bs = mi.BSDFSample3f()
+            bs.wo, bs.pdf, bs.eta = wo, pdf, 1.0
+            bs.sampled_type = mi.UInt32(+mi.BSDFFlags.GlossyReflection)
+            bs.sampled_component = mi.UInt32(0)
+            ok = active & (pdf > 0)
+            return bs, dr.select(ok, value / dr.maximum(pdf, 1e-12), 0.0)
+
+        def eval(self, ctx, si, wo, active=True):
+            return self._value_pdf(si, wo, active)[0]
+
+        def pdf(self, ctx, si, wo, active=True):
+            return self._value_pdf(si, wo, active)[1]
+
+        def eval_pdf(self, ctx, si, wo, active=True):
+            return self._value_pdf(si, wo, active)
+
+        def traverse(self, callback):
+            pass
+
+        def to_string(self):
+            return f"PhongBSDF[exponent={self.exponent}]"
+
+    mi.register_bsdf("mixray_phong", lambda props: PhongBSDF(props))
+    _REGISTERED = True
+
+
+def material_bsdf(material) -> dict:
+    """Mitsuba BSDF of a virtual.Material: ``diffuse`` or the ``mixray_phong`` plugin."""
+    if not material.glossy:
+        return material.bsdf_dict()
+    register_phong()
+    return {"type": "mixray_phong", "k_d": {"type": "rgb", "value": list(material.albedo)},
+            "k_s": {"type": "rgb", "value": list(material.specular)}, "exponent": float(material.exponent)}
+
+
+def depth_mesh(renderer, max_edge_ratio: float = 0.05):
+    """The filled depth map as a Mitsuba triangle mesh (world frame), its pixel colours as
+    diffuse albedo (L_cam / max, a plausible guess; it only has to cost the same). Triangles
+    across depth edges (an edge longer than ``max_edge_ratio`` x depth) are dropped."""
+    rm = renderer.realmap
+    h, w = rm.height, rm.width
+    p_cam = backproject(rm.depth_filled_m, rm.intr).reshape(-1, 3)
+    p = p_cam @ rm.cam_to_world[:3, :3].T + rm.cam_to_world[:3, 3]
+    idx = np.arange(h * w).reshape(h, w)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
+    z = rm.depth_filled_m.ravel()
+    edge = np.max(np.stack([np.linalg.norm(p[faces[:, i]] - p[faces[:, (i + 1) % 3]], axis=1) for i in range(3)]), axis=0)
+    faces = faces[edge < max_edge_ratio * z[faces].min(axis=1)]
+    mesh = mi.Mesh("real_world", h * w, len(faces), has_vertex_normals=False, has_vertex_texcoords=False)
+    mesh.add_attribute("vertex_color", 3, (renderer.scene.capture.color.reshape(-1, 3) /
+                                           max(float(renderer.scene.capture.color.max()), 1e-6)).ravel().tolist())
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = mi.Float(p.astype(np.float32).ravel())
+    params["faces"] = mi.UInt32(faces.astype(np.uint32).ravel())
+    params.update()
+    mesh.set_bsdf(mi.load_dict({"type": "diffuse", "reflectance": {"type": "mesh_attribute", "name": "vertex_color"}}))
+    return mesh
+
+
+def peer_scene(renderer, spp: int = 16):
+    """Real mesh + virtual objects + the environment, seen by the capture's pinhole camera."""
+    s = renderer.scene
+    intr, (h, w) = s.capture.intrinsics, s.capture.shape
+    objects = {f"object_{i}": load_shape(o) for i, o in enumerate(s.objects)}
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "path", "max_depth": 3},
+        "sensor": mitsuba_sensor(intr, s.capture.cam_to_world, w, h, spp),
+        "env": mitsuba_envmap(s.environment),
+        "real": depth_mesh(renderer),
+        **objects,
+    })

@@ -1,0 +1,299 @@
+"""Scene files (TOML): parsing and validation, before any rendering work starts.
+
+Every error names the file and the field (``InputError``). Relative paths resolve against
+the scene file's folder. docs/scene-format.md describes the format.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import backend
+from ..errors import InputError
+from ..render.camera import Intrinsics, pose_to_matrix
+from ..render.capture import Capture, load_color, load_depth
+from ..render.environment import Environment, load_environment, up_yaw_matrix
+from ..render.realworld import MarchSettings
+from ..render.tracer import TraceSettings
+from ..render.virtual import Material, VirtualObject, load_shape, mesh_shape, object_transform
+from ..sequence.fusion import FusionSettings
+from ..sequence.loaders import TUM_INTRINSICS, SequenceFrame, load_sequence, parse_frame_range, read_camera_file
+
+SCHEMA = {
+    "": {"capture", "sequence", "envmap", "object", "render"},
+    "capture": {"color", "depth", "depth_scale", "intrinsics", "pose", "exposure"},
+    "sequence": {"path", "frames", "intrinsics", "depth_scale", "exposure", "fusion", "voxel_size", "max_dt"},
+    "envmap": {"path", "rotation", "up", "yaw", "scale"},
+    "object": {"mesh", "translate", "rotate", "scale", "material", "name"},
+    "material": {"type", "albedo", "texture", "exponent", "specular"},
+    "render": {"aa", "secondary", "seed", "ss_steps", "ss_growth", "ss_thickness", "ss_start"},
+}
+
+
+@dataclass
+class Sequence:
+    """The frames a scene file selects from an RGB-D sequence (see ``[sequence]``)."""
+
+    folder: str
+    frames: list[SequenceFrame]  # the selected range, in order
+    numbers: list[int]  # each frame's index in the whole sequence
+    intrinsics: Intrinsics
+    depth_scale: float  # depth image units per metre
+    exposure: float | None  # None: estimated once, on the first selected frame
+    fusion: FusionSettings | None  # None: single-frame maps
+
+    def capture(self, i: int) -> Capture:
+        """Load and validate frame ``i`` of the selection."""
+        f = self.frames[i]
+        capture = Capture(color=load_color(f.color_path), depth_m=load_depth(f.depth_path, self.depth_scale),
+                          intrinsics=self.intrinsics, cam_to_world=f.cam_to_world, exposure=self.exposure,
+                          color_path=f.color_path, depth_path=f.depth_path)
+        capture.validate(f.depth_path)
+        return capture
+
+
+@dataclass
+class Scene:
+    capture: Capture  # a sequence's first selected frame
+    environment: Environment
+    objects: list[VirtualObject]
+    trace: TraceSettings = field(default_factory=TraceSettings)
+    march: MarchSettings = field(default_factory=MarchSettings)
+    path: str | None = None
+    sequence: Sequence | None = None
+
+
+class _Fields:
+    """Typed access to one TOML table with file/field-naming errors."""
+
+    def __init__(self, file: str, prefix: str, table: dict, schema: str):
+        if not isinstance(table, dict):
+            raise InputError(file, prefix, "must be a table")
+        unknown = sorted(set(table) - SCHEMA[schema])
+        if unknown:
+            raise InputError(file, f"{prefix}.{unknown[0]}" if prefix else unknown[0],
+                             f"unknown key; allowed here: {sorted(SCHEMA[schema])}")
+        self.file, self.prefix, self.table = file, prefix, table
+
+    def name(self, key):
+        return f"{self.prefix}.{key}" if self.prefix else key
+
+    def error(self, key, message):
+        return InputError(self.file, self.name(key), message)
+
+    def has(self, key):
+        return key in self.table
+
+    def number(self, key, default=None, positive=False, integer=False, minimum=None):
+        if key not in self.table:
+            if default is None:
+                raise self.error(key, "missing")
+            return default
+        v = self.table[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise self.error(key, f"expected a finite number, got {v!r}")
+        if integer and int(v) != v:
+            raise self.error(key, f"expected an integer, got {v!r}")
+        if positive and v <= 0:
+            raise self.error(key, f"must be positive, got {v!r}")
+        if minimum is not None and v < minimum:
+            raise self.error(key, f"must be >= {minimum}, got {v!r}")
+        return int(v) if integer else float(v)
+
+    def vector(self, key, length, default=None):
+        if key not in self.table:
+            if default is None:
+                raise self.error(key, "missing")
+            return tuple(default)
+        v = self.table[key]
+        if (not isinstance(v, list) or len(v) != length
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
+            raise self.error(key, f"expected a list of {length} numbers, got {v!r}")
+        if not all(math.isfinite(x) for x in v):
+            raise self.error(key, f"values must be finite, got {v!r}")
+        return tuple(float(x) for x in v)
+
+    def path(self, key, base):
+        if key not in self.table:
+            raise self.error(key, "missing")
+        v = self.table[key]
+        if not isinstance(v, str) or not v:
+            raise self.error(key, f"expected a file path, got {v!r}")
+        p = v if os.path.isabs(v) else os.path.join(base, v)
+        if not os.path.isfile(p):
+            raise InputError(p, self.name(key), "file not found")
+        return os.path.normpath(p)
+
+
+def _capture(f: _Fields, base: str) -> Capture:
+    color_path, depth_path = f.path("color", base), f.path("depth", base)
+    intr = f.vector("intrinsics", 4)
+    intrinsics = Intrinsics(*intr)
+    intrinsics.validate(f.file, f.name("intrinsics"))
+    exposure = _exposure(f)
+    pose = np.eye(4)
+    if f.has("pose"):
+        try:
+            pose = pose_to_matrix(f.vector("pose", 7))
+        except ValueError as exc:
+            raise f.error("pose", str(exc)) from exc
+    capture = Capture(
+        color=load_color(color_path),
+        depth_m=load_depth(depth_path, f.number("depth_scale", 5000.0, positive=True)),
+        intrinsics=intrinsics, cam_to_world=pose, exposure=exposure,
+        color_path=color_path, depth_path=depth_path,
+    )
+    capture.validate(f.file)
+    return capture
+
+
+def _exposure(f: _Fields) -> float | None:
+    return None if f.table.get("exposure", 1.0) == "auto" else f.number("exposure", 1.0, positive=True)
+
+
+def _sequence(f: _Fields, base: str) -> Sequence:
+    if not f.has("path") or not isinstance(f.table["path"], str):
+        raise f.error("path", "missing: the sequence folder")
+    folder = os.path.normpath(os.path.join(base, f.table["path"]))
+    frames = load_sequence(folder, f.number("max_dt", 0.02, positive=True))
+    camera_file = os.path.join(folder, "camera.txt")
+    intrinsics, depth_scale = (read_camera_file(camera_file) if os.path.isfile(camera_file) else (None, None))
+    value = f.table.get("intrinsics")
+    if isinstance(value, str):
+        if value not in TUM_INTRINSICS:
+            raise f.error("intrinsics", f"unknown preset {value!r}; presets: {sorted(TUM_INTRINSICS)}")
+        intrinsics = TUM_INTRINSICS[value]
+    elif value is not None:
+        intrinsics = Intrinsics(*f.vector("intrinsics", 4))
+        intrinsics.validate(f.file, f.name("intrinsics"))
+    if intrinsics is None:
+        raise f.error("intrinsics", f"missing: give a preset {sorted(TUM_INTRINSICS)}, [fx, fy, cx, cy], "
+                      f"or put a camera.txt in {folder}")
+    depth_scale = f.number("depth_scale", depth_scale or 5000.0, positive=True)
+    numbers = list(parse_frame_range(f.table.get("frames", ":"), len(frames), f.file, f.name("frames")))
+    selected = [frames[i] for i in numbers]
+    if len(selected) > 1 and any(fr.cam_to_world is None for fr in selected):
+        raise f.error("path", f"{folder} has no poses (groundtruth.txt / poses.txt) for a multi-frame range")
+    for fr in selected:
+        if fr.cam_to_world is None:
+            fr.cam_to_world = np.eye(4)
+    fusion = f.table.get("fusion", True)
+    if not isinstance(fusion, bool):
+        raise f.error("fusion", f"expected true or false, got {fusion!r}")
+    settings = (FusionSettings(voxel_size_m=f.number("voxel_size", FusionSettings.voxel_size_m, positive=True))
+                if fusion else None)
+    return Sequence(folder, selected, numbers, intrinsics, depth_scale, _exposure(f), settings)
+
+
+def _environment(f: _Fields, base: str) -> Environment:
+    if f.has("up") and f.has("rotation"):
+        raise f.error("up", "give either 'rotation' (Euler angles) or 'up' (+ 'yaw'), not both")
+    if f.has("yaw") and not f.has("up"):
+        raise f.error("yaw", "'yaw' turns the map about 'up': give 'up' too")
+    if f.has("up"):
+        up = f.vector("up", 3)
+        if np.linalg.norm(up) < 1e-9:
+            raise f.error("up", "must be a non-zero vector")
+        rotation = up_yaw_matrix(up, f.number("yaw", 0.0))
+    else:
+        rotation = f.vector("rotation", 3, (0, 0, 0))
+    return load_environment(f.path("path", base), rotation, f.number("scale", 1.0, positive=True))
+
+
+def _material(f: _Fields, base: str) -> Material:
+    mtype = f.table.get("type", "diffuse")
+    if mtype not in ("diffuse", "phong"):
+        raise f.error("type", f"unknown material type {mtype!r}: use 'diffuse' or 'phong'")
+    m = Material(type=mtype)
+    if f.has("texture"):
+        m.texture = f.path("texture", base)
+    m.albedo = f.vector("albedo", 3, default=m.albedo)
+    if any(not 0 <= a <= 1 for a in m.albedo):
+        raise f.error("albedo", f"albedo must lie in [0, 1], got {m.albedo}")
+    if mtype == "phong":
+        m.exponent = f.number("exponent", m.exponent, positive=True)
+        m.specular = f.vector("specular", 3, default=(0.5, 0.5, 0.5))
+        if any(s < 0 for s in m.specular) or max(m.albedo) + max(m.specular) > 1 + 1e-6:
+            raise f.error("specular", f"need specular >= 0 and albedo + specular <= 1 (energy), got {m.specular}")
+    elif f.has("exponent") or f.has("specular"):
+        raise f.error("exponent" if f.has("exponent") else "specular", "only 'phong' materials take exponent/specular")
+    return m
+
+
+def _object(f: _Fields, base: str) -> VirtualObject:
+    path = f.path("mesh", base)
+    scale = f.table.get("scale", 1.0)
+    scale = f.vector("scale", 3) if isinstance(scale, list) else f.number("scale", 1.0, positive=True)
+    to_world = object_transform(f.vector("translate", 3, (0, 0, 0)), f.vector("rotate", 3, (0, 0, 0)), scale)
+    label = f.table.get("name", f.prefix)
+    if not isinstance(label, str):
+        raise f.error("name", f"expected a string, got {label!r}")
+    mat = _material(_Fields(f.file, f"{f.prefix}.material", f.table.get("material", {}), "material"), base)
+    obj = VirtualObject(shape=mesh_shape(path, to_world, f.name("mesh")), material=mat, name=f.prefix,
+                        source=f.file, label=label)
+    load_shape(obj)  # empty / unreadable meshes fail now, before rendering
+    return obj
+
+
+def _read_toml(path: str) -> tuple[dict, str]:
+    """(document, folder) of a scene file; unknown top-level keys rejected."""
+    backend.ensure_variant()
+    if not os.path.isfile(path):
+        raise InputError(path, None, "scene file not found")
+    try:
+        with open(path, "rb") as fh:
+            doc = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(path, None, f"invalid TOML: {exc}") from exc
+    _Fields(path, "", doc, "")
+    if "envmap" not in doc:
+        raise InputError(path, "envmap", "missing table")
+    return doc, os.path.dirname(os.path.abspath(path))
+
+
+def _environment_and_objects(path: str, doc: dict, base: str) -> tuple[Environment, list[VirtualObject]]:
+    environment = _environment(_Fields(path, "envmap", doc["envmap"], "envmap"), base)
+    objects_doc = doc.get("object", [])
+    if not isinstance(objects_doc, list):
+        raise InputError(path, "object", "use [[object]] tables")
+    return environment, [_object(_Fields(path, f"object[{i}]", o, "object"), base) for i, o in enumerate(objects_doc)]
+
+
+def load_scene_parts(path: str | os.PathLike) -> tuple[Environment, list[VirtualObject]]:
+    """The environment and virtual objects of a scene file, without its capture (for
+    building a capture: ``eval.groundtruth.build``)."""
+    path = os.fspath(path)
+    doc, base = _read_toml(path)
+    return _environment_and_objects(path, doc, base)
+
+
+def load_scene(path: str | os.PathLike) -> Scene:
+    """Parse and validate a scene file; loads every input it names."""
+    path = os.fspath(path)
+    doc, base = _read_toml(path)
+    if ("capture" in doc) == ("sequence" in doc):
+        raise InputError(path, "capture", "give exactly one of [capture] (one RGB-D image) or [sequence]")
+    sequence = None
+    if "sequence" in doc:
+        sequence = _sequence(_Fields(path, "sequence", doc["sequence"], "sequence"), base)
+        capture = sequence.capture(0)
+    else:
+        capture = _capture(_Fields(path, "capture", doc["capture"], "capture"), base)
+    environment, objects = _environment_and_objects(path, doc, base)
+    r = _Fields(path, "render", doc.get("render", {}), "render")
+    trace = TraceSettings(aa=r.number("aa", 4, integer=True, minimum=1),
+                          secondary=r.number("secondary", 4, integer=True, minimum=1),
+                          seed=r.number("seed", 0, integer=True, minimum=0))
+    d = MarchSettings()
+    march = MarchSettings(t_start_m=r.number("ss_start", d.t_start_m, positive=True),
+                          growth=r.number("ss_growth", d.growth, positive=True),
+                          steps=r.number("ss_steps", d.steps, integer=True, minimum=1),
+                          thickness_m=r.number("ss_thickness", d.thickness_m, positive=True))
+    if march.growth <= 1:
+        raise r.error("ss_growth", f"must be > 1, got {march.growth}")
+    return Scene(capture, environment, objects, trace, march, path, sequence)

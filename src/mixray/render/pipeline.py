@@ -1,0 +1,123 @@
+"""The renderer's data flow, stage by stage: capture -> real-world map -> two-mode tracer ->
+buffers -> bandwidth + filter -> composite. ``Renderer`` keeps the per-scene set-up (map,
+environment table, virtual scene, filter) so that repeated frames (benchmarks, seeds) do
+not redo it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .. import backend
+from ..timing import stage_timer
+from . import tracer
+from .buffers import Buffers, to_numpy_buffers
+from .composite import Layers, composite, estimate_exposure
+from .environment import EnvSampler
+from .filtering import AxisAlignedFilter, FilterSettings, GlossyMap, filtered_direct_light
+from .realworld import RealWorldMap, Surface
+from .spectrum import detect_sun, environment_power, power_band
+from .tracer import TraceScene, TraceSettings
+from .virtual import VirtualScene
+
+
+@dataclass
+class Frame:
+    composite: np.ndarray  # H x W x 3 float32, linear camera units
+    buffers: Buffers  # the tracer's, unfiltered (NumPy)
+    filtered: Buffers  # the same after the filter stage (NumPy)
+    layers: Layers  # virtual_rgba (premultiplied), matte
+    filter_aovs: dict[str, np.ndarray]  # band_<buffer> (rad / m), sigma_px_<buffer>
+    exposure: float
+    timings_s: dict[str, float] = field(default_factory=dict)
+    settings: dict = field(default_factory=dict)
+
+
+class Renderer:
+    def __init__(self, scene, env_source: str = "table", surface: Surface | None = None):
+        """``scene``: an ``io.scene_file.Scene``; ``env_source``: "table" (the precomputed
+        importance table) or "fresh" (independent samples of the continuous density, the
+        paper's baseline); ``surface``: the real surface of the frame (a sequence's fused
+        map), by default the single-frame map of ``scene.capture``."""
+        backend.ensure_variant()
+        self.scene = scene
+        self.setup_timings: dict[str, float] = {}
+        with stage_timer(self.setup_timings, "real_world_map"):
+            self.realmap = RealWorldMap(scene.capture, scene.march, surface)
+        with stage_timer(self.setup_timings, "environment_table"):
+            self.sampler = EnvSampler(scene.environment)
+            # A sun gets its own strata of the table and its own buffers (E_sun_*), left
+            # unfiltered; not with fresh samples, whose count of sun samples per pixel varies.
+            self.sun_luminance = detect_sun(scene.environment.radiance) if env_source == "table" else None
+            self.table = self.sampler.table(seed=scene.trace.seed, sun_luminance=self.sun_luminance,
+                                            strata=scene.trace.aa * scene.trace.secondary)
+            self.env = self.table if env_source == "table" else self.sampler
+        with stage_timer(self.setup_timings, "environment_band"):
+            radiance = scene.environment.radiance
+            power = environment_power(radiance)
+            self.env_band = power_band(power)
+            direct_light = filtered_direct_light(radiance, power, self.table, self.sun_luminance)
+            # Per Phong exponent of the scene: the lobe's unoccluded expectation from its
+            # first moment (the filter's demodulator for L_glossy).
+            self.glossy_maps = {n: GlossyMap(scene.environment, n)
+                                for n in {o.material.exponent for o in scene.objects if o.material.glossy}}
+        self.filter = AxisAlignedFilter(self.realmap.shape_hw, scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3],
+                                        direct_light, self.env_band, tuple(self.glossy_maps), FilterSettings())
+        with stage_timer(self.setup_timings, "virtual_scene"):
+            self.virtual = VirtualScene(scene.objects)
+        with stage_timer(self.setup_timings, "exposure"):
+            self.exposure = scene.capture.exposure
+            if self.exposure is None:
+                self.exposure = estimate_exposure(scene.capture.color, self.normal_world(), self.table)
+            self.cam_radiance = self.realmap.radiance_env_units(self.exposure)
+        self.trace_scene = TraceScene(self.realmap, self.virtual, self.env, self.cam_radiance, self.glossy_maps,
+                                      self.sun_luminance)
+
+    def normal_world(self) -> np.ndarray:
+        """The real surface's unit normals in the world frame (H x W x 3)."""
+        n = self.realmap.normal_cam @ self.scene.capture.cam_to_world[:3, :3].T
+        return n.astype(np.float32)
+
+    def trace_settings(self, seed: int | None = None, aa: int | None = None, secondary: int | None = None) -> TraceSettings:
+        """The scene's tracer settings with any of seed / aa / secondary overridden."""
+        return replace(self.scene.trace, **{k: v for k, v in dict(seed=seed, aa=aa, secondary=secondary).items()
+                                            if v is not None})
+
+    def trace(self, settings: TraceSettings, profile: dict | None = None) -> Buffers:
+        """The two-mode tracer's per-pixel buffers, as Dr.Jit arrays (what ``render`` hands
+        the filter stage)."""
+        return tracer.trace(self.trace_scene, settings, profile)
+
+    def render(self, seed: int | None = None, filtered: bool = True, aa: int | None = None,
+               secondary: int | None = None, profile: dict | None = None) -> Frame:
+        """One frame; ``profile``: where given, the tracer's and the filter's sections' wall
+        times (s) are added to it (``bench --profile``)."""
+        settings = self.trace_settings(seed, aa, secondary)
+        timings: dict[str, float] = {}
+        with stage_timer(timings, "trace"):
+            device_buffers = self.trace(settings, profile)
+            buffers = to_numpy_buffers(device_buffers, self.realmap.shape_hw)
+        aovs: dict[str, np.ndarray] = {}
+        with stage_timer(timings, "filter"):
+            fbuf = buffers
+            if filtered:  # the filter reads the tracer's buffers where they are
+                smoothed, aovs = self.filter(device_buffers, profile)
+                fbuf = replace(buffers, **smoothed)
+        with stage_timer(timings, "composite"):
+            image, layers = composite(fbuf, self.scene.capture.color, self.exposure)
+        return Frame(
+            composite=image, buffers=buffers, filtered=fbuf, layers=layers, filter_aovs=aovs,
+            exposure=float(self.exposure), timings_s={**self.setup_timings, **timings},
+            settings={"aa": settings.aa, "secondary": settings.secondary, "seed": settings.seed,
+                      "filtered": filtered, "exposure": float(self.exposure),
+                      "exposure_source": "auto" if self.scene.capture.exposure is None else "scene",
+                      "environment_band": self.env_band, "sun_luminance": self.sun_luminance,
+                      "filter": vars(self.filter.settings),
+                      "march": vars(self.scene.march)},
+        )
+
+
+def render(scene, seed: int | None = None, filtered: bool = True) -> Frame:
+    """Render one frame of ``scene`` (set-up included)."""
+    return Renderer(scene).render(seed=seed, filtered=filtered)

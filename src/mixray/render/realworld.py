@@ -1,0 +1,231 @@
+"""Real-world map stage: per pixel the real surface's position, normal and depth, and
+screen-space ray tracing against it (Algorithm 1's ``real_world_map`` and ``trace_ss_*``).
+
+From one frame (sequences fuse their frames instead, ``sequence.fusion``): holes (depth 0)
+are filled from the nearest measured pixel; the depth is smoothed by a bilateral filter
+whose range sigma follows the Kinect's depth noise, so depth steps between objects survive
+while sensor noise is averaged; normals come from differences over +-10 pixels of the
+back-projected points, oriented towards the camera.
+
+The march (``RealWorldMap.march``) steps a ray geometrically in world space, projects each
+point to the nearest pixel and reports a hit where the point lies behind the surface by
+less than its thickness plus the step's depth change; the hit distance is refined linearly
+between the last point in front and the first behind. Leaving the image or passing behind
+the camera is a miss, as in the paper. docs/method/realworld.md gives the reasons and
+figures behind the constants.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+from scipy import ndimage
+
+from .camera import backproject, face_against, rotate, transform_point
+from .capture import Capture
+
+BILATERAL_RADIUS_PX = 3
+BILATERAL_SIGMA_PX = 2.0
+MAX_PIXEL_SLACK_M = 0.25
+
+
+def depth_noise_sigma(z_m: np.ndarray) -> np.ndarray:
+    """Range sigma of the bilateral filter (metres) for z-depth ``z_m`` (metres)."""
+    return 0.002 + 0.006 * z_m * z_m
+
+
+def fill_holes(depth_m: np.ndarray) -> np.ndarray:
+    """Replace zero depth by the nearest measured depth."""
+    holes = depth_m <= 0
+    if not holes.any():
+        return depth_m.astype(np.float32)
+    idx = ndimage.distance_transform_edt(holes, return_distances=False, return_indices=True)
+    return depth_m[tuple(idx)].astype(np.float32)
+
+
+def bilateral_depth(depth_m: np.ndarray, radius: int = BILATERAL_RADIUS_PX, sigma_px: float = BILATERAL_SIGMA_PX) -> np.ndarray:
+    """Edge-preserving smoothing of a hole-free depth map (vectorised over window offsets)."""
+    pad = np.pad(depth_m, radius, mode="edge")
+    h, w = depth_m.shape
+    inv_two_var_r = 1.0 / (2.0 * depth_noise_sigma(depth_m) ** 2)
+    num = np.zeros_like(depth_m)
+    den = np.zeros_like(depth_m)
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            nb = pad[radius + dy: radius + dy + h, radius + dx: radius + dx + w]
+            wgt = np.exp(-(dx * dx + dy * dy) / (2 * sigma_px**2) - (nb - depth_m) ** 2 * inv_two_var_r)
+            num += wgt * nb
+            den += wgt
+    return (num / den).astype(np.float32)
+
+
+def pixel_depth_slack(depth_m: np.ndarray) -> np.ndarray:
+    """How far (metres) the surface inside a pixel can lie behind the pixel-centre depth.
+
+    Half the depth change to the neighbours on each axis, taking the smaller of the two
+    one-sided differences so that a depth edge (where one side jumps) adds nothing.
+    """
+    def smaller_one_sided(axis):
+        step = np.abs(np.diff(depth_m, axis=axis))
+        inf = np.full_like(np.take(step, [0], axis=axis), np.inf)
+        # Image borders have one neighbour only on that axis: use it.
+        return np.minimum(np.concatenate([step, inf], axis=axis), np.concatenate([inf, step], axis=axis))
+
+    gx, gy = smaller_one_sided(1), smaller_one_sided(0)
+    return (np.minimum(0.5 * (gx + gy), MAX_PIXEL_SLACK_M) + 1e-3 * depth_m).astype(np.float32)
+
+
+NORMAL_BASELINE_PX = 10
+
+
+def normals_from_points(points: np.ndarray, baseline: int = NORMAL_BASELINE_PX) -> np.ndarray:
+    """Unit normals (camera frame) facing the camera.
+
+    Tangents are central differences over +-``baseline`` pixels: the Kinect's depth is
+    quantised in disparity, a staircase on slanted surfaces, and differences over one pixel
+    (or the flatter of the two one-sided ones) tilt normals towards the camera by several
+    degrees. Where one side crosses a depth edge (its depth change more than twice the other
+    side's), the other side's one-sided difference is used instead.
+    """
+
+    def tangent(axis):
+        pad = [(0, 0)] * 3
+        pad[axis] = (baseline, baseline)
+        padded = np.pad(points, pad, mode="edge")
+        n = points.shape[axis]
+        fwd = np.take(padded, np.arange(2 * baseline, n + 2 * baseline), axis=axis) - points
+        bwd = points - np.take(padded, np.arange(0, n), axis=axis)
+        zf, zb = np.abs(fwd[..., 2]), np.abs(bwd[..., 2])
+        central = (fwd + bwd)
+        use_central = (zf <= 2 * zb + 1e-4) & (zb <= 2 * zf + 1e-4)
+        one_sided = np.where((zf <= zb)[..., None], fwd, bwd)
+        t = np.where(use_central[..., None], central, one_sided)
+        # Image borders: the padded side is a zero difference; use the inner side.
+        zero_f, zero_b = np.all(fwd == 0, axis=-1), np.all(bwd == 0, axis=-1)
+        t = np.where(zero_f[..., None], bwd, np.where(zero_b[..., None], fwd, t))
+        return t
+
+    n = np.cross(tangent(1), tangent(0))
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+    return face_against(n, points).astype(np.float32)
+
+
+@dataclass
+class MarchSettings:
+    """The screen-space march: steps at distances ``t_start_m * growth^k`` (metres), k <
+    ``steps``; a surface is ``thickness_m`` deep; points nearer the camera than ``near_m``
+    (z, metres) are off the map."""
+
+    t_start_m: float = 0.03
+    growth: float = 1.35
+    steps: int = 20
+    thickness_m: float = 0.03
+    near_m: float = 0.05
+
+
+@dataclass
+class Surface:
+    """The real surface seen through each pixel: hole-free z-depth (H x W, metres) and unit
+    normals (H x W x 3, camera frame, facing the camera)."""
+
+    depth_m: np.ndarray
+    normal_cam: np.ndarray
+
+
+def single_frame_surface(depth_m: np.ndarray, intr) -> Surface:
+    """The single-frame map of one raw depth map (metres): holes filled, smoothed, normals."""
+    depth_filled = bilateral_depth(fill_holes(depth_m))
+    return Surface(depth_filled, normals_from_points(backproject(depth_filled, intr)))
+
+
+class RealWorldMap:
+    """The real-world map of one frame, on the Dr.Jit device. ``surface`` defaults to the
+    single-frame map of the capture's depth (a sequence passes its fused surface)."""
+
+    def __init__(self, capture: Capture, march: MarchSettings | None = None, surface: Surface | None = None):
+        self.capture = capture
+        self.intr = capture.intrinsics
+        self.cam_to_world = capture.cam_to_world
+        self.world_to_cam = np.linalg.inv(capture.cam_to_world)
+        self.height, self.width = capture.shape
+        self.settings = march or MarchSettings()
+        surface = surface or single_frame_surface(capture.depth_m, self.intr)
+        if surface.depth_m.shape != capture.shape:
+            raise ValueError(f"surface is {surface.depth_m.shape}, capture {capture.shape}")
+        self.depth_filled_m = surface.depth_m.astype(np.float32)
+        self.normal_cam = surface.normal_cam.astype(np.float32)
+        self.z = mi.Float(self.depth_filled_m.ravel())
+        self.z_far = mi.Float((self.depth_filled_m + pixel_depth_slack(self.depth_filled_m)).ravel())
+        n = self.normal_cam.reshape(-1, 3)
+        self.normal_world = rotate(self.cam_to_world, mi.Vector3f(mi.Float(n[:, 0]), mi.Float(n[:, 1]), mi.Float(n[:, 2])))
+        p = backproject(self.depth_filled_m, self.intr).reshape(-1, 3)
+        self.position_world = transform_point(self.cam_to_world, mi.Point3f(mi.Float(p[:, 0]), mi.Float(p[:, 1]), mi.Float(p[:, 2])))
+        dr.eval(self.z, self.z_far, self.normal_world, self.position_world)
+
+    def radiance_env_units(self, exposure: float):
+        """L_cam / exposure per pixel: real (diffuse) surface radiance in environment units."""
+        c = self.capture.color.reshape(-1, 3) / np.float32(exposure)
+        return mi.Color3f(mi.Float(c[:, 0]), mi.Float(c[:, 1]), mi.Float(c[:, 2]))
+
+    @property
+    def shape_hw(self) -> tuple[int, int]:
+        return self.height, self.width
+
+    def pixel_index(self, u, v, active):
+        """Nearest pixel of continuous (u, v) and whether it lies inside the image."""
+        col, row = mi.Int32(dr.round(u)), mi.Int32(dr.round(v))
+        inside = active & (col >= 0) & (col < self.width) & (row >= 0) & (row < self.height)
+        return mi.UInt32(dr.select(inside, row * self.width + col, 0)), inside
+
+    def lookup(self, pixel, dir_cam_z, origin, direction, active):
+        """real_world_map: distance along the ray, world position and normal at ``pixel``."""
+        n = dr.gather(mi.Vector3f, self.normal_world, pixel, active)
+        t_centre = dr.gather(mi.Float, self.z, pixel, active) / dir_cam_z
+        # A sub-pixel ray meets the pixel's tangent plane, not the pixel-centre depth: on a
+        # slanted surface the latter would put the point up to half a pixel's depth change
+        # under the surface, where its secondary rays would hit the surface itself.
+        centre = dr.gather(mi.Point3f, self.position_world, pixel, active)
+        cos_dn = dr.dot(direction, n)
+        t_plane = dr.dot(centre - origin, n) / dr.select(dr.abs(cos_dn) > 1e-3, cos_dn, -1e-3)
+        t = dr.clip(t_plane, 0.8 * t_centre, 1.25 * t_centre)
+        return t, origin + t * direction, n
+
+    def _march_steps(self, o, d, state, max_steps: int):
+        """Advance the march state (i, t, dz_prev, dz, hit, going) until step ``max_steps``."""
+        s, intr = self.settings, self.intr
+        step_fraction = 1.0 - 1.0 / s.growth  # step length / distance, geometric schedule
+
+        def cond(i, t, dz_prev, dz, hit, going):
+            return going & (i < max_steps)
+
+        def body(i, t, dz_prev, dz, hit, going):
+            p = o + t * d
+            u, v = intr.project_inv_z(p.x, p.y, dr.rcp(p.z))
+            pixel, inside = self.pixel_index(u, v, p.z > s.near_m)
+            dz_prev, dz = dz, p.z - dr.gather(mi.Float, self.z_far, pixel, inside)
+            hit = inside & (dz > 0) & (dz < s.thickness_m + dr.abs(d.z) * t * step_fraction)
+            going = inside & ~hit
+            return i + 1, dr.select(hit, t, t * s.growth), dz_prev, dz, hit, going
+
+        return dr.while_loop(state, cond, body, labels=("i", "t", "dz_prev", "dz", "hit", "going"))
+
+    def march(self, origin_world, dir_world, active):
+        """trace_ss_ray: (hit, distance t in metres or +inf, hit pixel index)."""
+        s = self.settings
+        o = transform_point(self.world_to_cam, origin_world)
+        d = rotate(self.world_to_cam, dir_world)
+        state = (mi.UInt32(0), mi.Float(s.t_start_m), mi.Float(0.0), mi.Float(0.0), mi.Bool(False), mi.Bool(active))
+        state = self._march_steps(o, d, state, s.steps)
+        i, t, dz_prev, dz, hit, _ = state
+        # Refine linearly between the last point in front (dz_prev < 0) and the first behind.
+        t_prev = t / s.growth
+        crossed = hit & (dz_prev < 0) & (i > 1)
+        refined = t_prev + (t - t_prev) * (-dz_prev) / dr.maximum(dz - dz_prev, 1e-9)
+        t_hit = dr.select(hit, dr.select(crossed, refined, t), dr.inf)
+        p_hit = o + t_hit * d
+        u, v = self.intr.project(p_hit.x, p_hit.y, p_hit.z)
+        pixel, _ = self.pixel_index(u, v, hit)
+        return hit, t_hit, pixel
