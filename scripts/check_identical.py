@@ -25,16 +25,32 @@ def as_dict(x) -> dict:
     return {f.name: getattr(x, f.name) for f in dataclasses.fields(x) if getattr(x, f.name) is not None}
 
 
-def save(scene_dir: str, path: str) -> None:
+def save_one(scene_path: str, name: str, path: str) -> None:
+    """One scene's frame at seed 0, every buffer group, into ``path``."""
     import mixray
 
+    frame = mixray.Renderer(mixray.load_scene(scene_path)).render(seed=0)
+    arrays = {f"{name}/composite": frame.composite}
+    for group in ("buffers", "filtered", "layers", "filter_aovs"):
+        for k, v in as_dict(getattr(frame, group)).items():
+            arrays[f"{name}/{group}/{k}"] = np.asarray(v)
+    np.savez_compressed(path, **arrays)
+
+
+def save(scene_dir: str, path: str) -> None:
+    """Each scene rendered in a process of its own (several scenes in one process were seen
+    to vary in their last bits from one process to the next), then saved together."""
+    import os
+    import subprocess
+    import tempfile
+
     arrays = {}
-    for name in SCENES:
-        frame = mixray.Renderer(mixray.load_scene(f"{scene_dir}/{name}")).render(seed=0)
-        arrays[f"{name}/composite"] = frame.composite
-        for group in ("buffers", "filtered", "layers", "filter_aovs"):
-            for k, v in as_dict(getattr(frame, group)).items():
-                arrays[f"{name}/{group}/{k}"] = np.asarray(v)
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in SCENES:
+            part = os.path.join(tmp, "part.npz")
+            subprocess.run([sys.executable, __file__, "save-one", f"{scene_dir}/{name}", name, part], check=True)
+            with np.load(part) as data:
+                arrays.update({k: data[k] for k in data.files})
     np.savez_compressed(path, **arrays)
     print(f"saved {len(arrays)} arrays to {path}")
 
@@ -82,6 +98,10 @@ def main(argv=None) -> int:
     s = sub.add_parser("save")
     s.add_argument("scene_dir")
     s.add_argument("path")
+    o = sub.add_parser("save-one")
+    o.add_argument("scene_path")
+    o.add_argument("name")
+    o.add_argument("path")
     c = sub.add_parser("compare")
     c.add_argument("before")
     c.add_argument("after")
@@ -89,6 +109,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.cmd == "save":
         save(args.scene_dir, args.path)
+        return 0
+    if args.cmd == "save-one":
+        save_one(args.scene_path, args.name, args.path)
         return 0
     return compare(args.before, args.after, args.rename)
 

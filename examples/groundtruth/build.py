@@ -28,7 +28,7 @@ def write_sphere(path, nu=48, nv=24):
     t, p = np.meshgrid(theta, phi, indexing="ij")
     v = np.stack([np.sin(t) * np.cos(p), np.cos(t), np.sin(t) * np.sin(p)], -1).reshape(-1, 3)
     lines = ["# unit UV sphere (48 x 24) with normals, written by build.py"]
-    lines += ["v %.6f %.6f %.6f" % tuple(x) for x in v] + ["vn %.6f %.6f %.6f" % tuple(x) for x in v]
+    lines += [f"v {x[0]:.6f} {x[1]:.6f} {x[2]:.6f}" for x in v] + [f"vn {x[0]:.6f} {x[1]:.6f} {x[2]:.6f}" for x in v]
     for j in range(nv):
         for i in range(nu):
             a = j * (nu + 1) + i + 1

@@ -14,8 +14,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 import mixray  # noqa: F401  (sets up libLLVM before mitsuba loads)
-from mixray.render.capture import load_depth
 from mixray.render.camera import backproject
+from mixray.render.capture import load_depth
 from mixray.sequence.loaders import TUM_INTRINSICS, load_tum_sequence
 
 INTR = TUM_INTRINSICS["freiburg1"]
@@ -52,8 +52,10 @@ def main():
     obj = np.stack([np.cross(up, -head), up, -head], axis=1)  # columns: images of x, y, z
     translate = foot - obj @ np.array([0, SPOT_FOOT_Y * SCALE, 0])
     tilt = lambda n: np.degrees(np.arccos(abs(n[2])))  # noqa: E731
-    print(f"desk normal {desk_n.round(4).tolist()} ({tilt(desk_n):.1f} deg from +z), "
-          f"floor normal {floor_n.round(4).tolist()} ({tilt(floor_n):.1f} deg)")
+    print(
+        f"desk normal {desk_n.round(4).tolist()} ({tilt(desk_n):.1f} deg from +z), "
+        f"floor normal {floor_n.round(4).tolist()} ({tilt(floor_n):.1f} deg)"
+    )
     print(f"envmap up = {up.round(4).tolist()}")
     print(f"translate = {translate.round(4).tolist()}")
     print(f"rotate = {Rotation.from_matrix(obj).as_euler('xyz', degrees=True).round(2).tolist()}")

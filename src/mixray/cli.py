@@ -7,14 +7,16 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Optional
 
 import typer
 
 from .io.atomic import write_json
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
-                  help="Physically based mixed-reality rendering of RGB-D captures with virtual objects.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Physically based mixed-reality rendering of RGB-D captures with virtual objects.",
+)
 
 DEVICE_HELP = "Compute backend: 'cpu' (Dr.Jit LLVM, Embree) or 'cuda' (Dr.Jit CUDA, OptiX)."
 
@@ -24,7 +26,7 @@ def _fail(message: str, code: int = 2):
     raise typer.Exit(code)
 
 
-def run_scene(scene_path: Path, out: Path, seed: Optional[int], filtered: bool, device: str) -> dict:
+def run_scene(scene_path: Path, out: Path, seed: int | None, filtered: bool, device: str) -> dict:
     """Load, render and write one scene with a progress bar; returns the report."""
     from tqdm import tqdm
 
@@ -59,9 +61,13 @@ def run_scene(scene_path: Path, out: Path, seed: Optional[int], filtered: bool, 
         bar.update(1)
         bar.set_description(steps[3])
         report = {
-            "scene": str(scene_path), "device": device, "variant": backend.VARIANTS[device],
-            "resolution": list(frame.composite.shape[1::-1]), "seed": frame.settings["seed"],
-            "settings": frame.settings, "timings_s": {"load_scene": t_load, **frame.timings_s},
+            "scene": str(scene_path),
+            "device": device,
+            "variant": backend.VARIANTS[device],
+            "resolution": list(frame.composite.shape[1::-1]),
+            "seed": frame.settings["seed"],
+            "settings": frame.settings,
+            "timings_s": {"load_scene": t_load, **frame.timings_s},
         }
         t0 = time.perf_counter()
         write_frame(frame, str(out), report)
@@ -70,8 +76,10 @@ def run_scene(scene_path: Path, out: Path, seed: Optional[int], filtered: bool, 
         bar.close()
         _fail(str(exc))
     bar.close()
-    typer.echo(f"wrote {out}/composite.png ({report['resolution'][0]}x{report['resolution'][1]}, "
-               f"trace {frame.timings_s['trace']:.2f} s, write {time.perf_counter() - t0:.2f} s)")
+    typer.echo(
+        f"wrote {out}/composite.png ({report['resolution'][0]}x{report['resolution'][1]}, "
+        f"trace {frame.timings_s['trace']:.2f} s, write {time.perf_counter() - t0:.2f} s)"
+    )
     return report
 
 
@@ -79,13 +87,13 @@ def run_scene(scene_path: Path, out: Path, seed: Optional[int], filtered: bool, 
 def render(
     scene: Path = typer.Argument(..., help="Scene file (TOML)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
-    seed: Optional[int] = typer.Option(None, help="Random seed (default: the scene's [render] seed)."),
+    seed: int | None = typer.Option(None, help="Random seed (default: the scene's render.seed)."),
     no_filter: bool = typer.Option(False, "--no-filter", help="Skip the denoising filter stage."),
     device: str = typer.Option("cpu", help=DEVICE_HELP),
 ):
     """Render a scene file to composite.png/.exr, buffers.exr, layers.exr and report.json.
 
-    Example: mixray render examples/desk/scene.toml --out out/desk --seed 1
+    Example: mixray render examples/groundtruth/desk/scene.toml --out out/gt_desk --seed 1
     """
     run_scene(scene, out, seed, not no_filter, device)
 
@@ -94,10 +102,14 @@ def render(
 def render_seq(
     scene: Path = typer.Argument(..., help="Scene file (TOML) with a [sequence] table."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (frames/, sequence.mp4, sequence_report.json)."),
-    frames: Optional[str] = typer.Option(None, help="'A:B' (B exclusive) within the scene's frames; default all."),
-    workers: int = typer.Option(2, min=0, help="Local Ray workers, one frame each at a time; 0 renders in this process."),
-    ray_address: Optional[str] = typer.Option(None, help="Address of an existing Ray cluster (e.g. ray://host:10001)."),
-    fps: float = typer.Option(15.0, min=0.1, help="Frame rate of sequence.mp4 (the bundled frames are every 2nd of 30 Hz)."),
+    frames: str | None = typer.Option(None, help="'A:B' (B exclusive) within the scene's frames; default all."),
+    workers: int = typer.Option(
+        2, min=0, help="Local Ray workers, one frame each at a time; 0 renders in this process."
+    ),
+    ray_address: str | None = typer.Option(None, help="Address of an existing Ray cluster (e.g. ray://host:10001)."),
+    fps: float = typer.Option(
+        15.0, min=0.1, help="Frame rate of sequence.mp4 (the bundled frames are every 2nd of 30 Hz)."
+    ),
     device: str = typer.Option("cpu", help=DEVICE_HELP),
 ):
     """Render a sequence, one Ray task per frame, fused real-world map, into frames and an mp4.
@@ -112,14 +124,18 @@ def render_seq(
     from .sequence.batch import render_sequence
 
     try:
-        report = render_sequence(str(scene), str(out), frames, workers, ray_address, device, fps)
+        report = render_sequence(
+            str(scene), str(out), frames, workers=workers, ray_address=ray_address, device=device, fps=fps
+        )
     except (backend.BackendError, InputError) as exc:
         _fail(str(exc))
     for r in report["per_frame"]:
         if r["status"] == "failed":
             typer.secho(f"frame {r['number']} failed: {r['error']}", fg=typer.colors.RED, err=True)
-    typer.echo(f"{len(report['frames']) - len(report['failed'])}/{len(report['frames'])} frames in {out}/frames, "
-               f"video {report['video']}, wall {report['wall_s']:.1f} s")
+    typer.echo(
+        f"{len(report['frames']) - len(report['failed'])}/{len(report['frames'])} frames in {out}/frames, "
+        f"video {report['video']}, wall {report['wall_s']:.1f} s"
+    )
     if report["failed"]:
         raise typer.Exit(1)
 
@@ -141,12 +157,16 @@ def demo(
 @app.command()
 def bench(
     json_path: Path = typer.Option(Path("out/bench.json"), "--json", help="Where to write the JSON results."),
-    scene: Optional[Path] = typer.Option(None, help="Scene file (default: the demo scene)."),
+    scene: Path | None = typer.Option(None, help="Scene file (default: the demo scene)."),
     repeats: int = typer.Option(5, help="Warm frames to time (the median is reported)."),
     device: str = typer.Option("cpu", help=DEVICE_HELP),
     peer: bool = typer.Option(True, help="Also time Mitsuba's path integrator on a mesh of the depth map."),
-    profile: bool = typer.Option(False, "--profile", help="Also time each section of the tracer and the filter "
-                                 "(synchronised: a profiled frame is slower than an unprofiled one)."),
+    profile: bool = typer.Option(
+        False,
+        "--profile",
+        help="Also time each section of the tracer and the filter "
+        "(synchronised: a profiled frame is slower than an unprofiled one).",
+    ),
 ):
     """Time the demo frame at 640x480, 4x4 samples, against the ray-tracing ceiling and a peer.
 
@@ -177,8 +197,11 @@ def eval_truth(
     scenes: str = typer.Option("desk,outdoor,curved", help="Comma-separated ground-truth scenes."),
     repeats: int = typer.Option(3, min=1, help="Warm repeats per timing (the median is reported)."),
     max_spp: int = typer.Option(1024, min=1, help="Largest spp of the path-tracing convergence curve."),
-    data: Path = typer.Option(Path("examples/groundtruth"), "--data",
-                              help="Folder of the ground-truth scenes (examples/groundtruth in the repository)."),
+    data: Path = typer.Option(
+        Path("examples/groundtruth"),
+        "--data",
+        help="Folder of the ground-truth scenes (examples/groundtruth in the repository).",
+    ),
 ):
     """Compare mixray with Mitsuba path tracing (and OIDN) against path-traced ground truth.
 
@@ -213,20 +236,35 @@ def eval_truth(
     write_report(results, str(report), machine)
     out = {"machine": machine, "scenes": {n: {k: v for k, v in r.items() if k != "images"} for n, r in results.items()}}
     write_json(json_path, out)
-    typer.echo(json.dumps({n: {"equal_quality_speedup": r["equal_quality_speedup"],
-                               "rmse_filtered16": r["methods"]["mixray_filtered16"]["rmse"],
-                               "method_error_rmse": r["method_error_rmse"]} for n, r in results.items()}, indent=2))
+    typer.echo(
+        json.dumps(
+            {
+                n: {
+                    "equal_quality_speedup": r["equal_quality_speedup"],
+                    "rmse_filtered16": r["methods"]["mixray_filtered16"]["rmse"],
+                    "method_error_rmse": r["method_error_rmse"],
+                }
+                for n, r in results.items()
+            },
+            indent=2,
+        )
+    )
 
 
 @app.command("eval-filter")
 def eval_filter(
     json_path: Path = typer.Option(Path("out/eval_filter.json"), "--json", help="Where to write the JSON results."),
     plots: Path = typer.Option(Path("out/eval_filter"), "--plots", help="Folder for the side-by-side PNGs."),
-    scenes: str = typer.Option(",".join(EVAL_SCENES), help="Comma-separated: desk, sun, glossy (variants of the demo)."),
+    scenes: str = typer.Option(
+        ",".join(EVAL_SCENES), help="Comma-separated: desk, sun, glossy (variants of the demo)."
+    ),
     reference_spp: int = typer.Option(4096, help="Samples per pixel of the converged reference."),
     repeats: int = typer.Option(5, help="Timed runs of the filter and of OIDN (medians)."),
-    seeds: str = typer.Option("0", help="Seeds of the 16-spp frames: 'A', 'A-B' or 'A,B,C'; with several, "
-                              "per seed the ratio to unfiltered 1024 spp and its mean."),
+    seeds: str = typer.Option(
+        "0",
+        help="Seeds of the 16-spp frames: 'A', 'A-B' or 'A,B,C'; with several, "
+        "per seed the ratio to unfiltered 1024 spp and its mean.",
+    ),
 ):
     """Filtered 16 spp against unfiltered 16 / 1024 spp and OIDN, vs a converged reference.
 
@@ -247,14 +285,21 @@ def eval_filter(
     result = {"scenes": {}, "seeds": seed_list}
     for name in names:
         scene = load_scene(demo_folder() / EVAL_SCENES[name])
-        res = evaluate_scene(scene, reference_spp, repeats, seeds=seed_list,
-                             progress=lambda it, n=name: tqdm(it, desc=f"{n} frames", file=sys.stderr))
+        res = evaluate_scene(
+            scene,
+            reference_spp,
+            repeats,
+            seeds=seed_list,
+            progress=lambda it, n=name: tqdm(it, desc=f"{n} frames", file=sys.stderr),
+        )
         res["panels"] = save_panels(name, res.pop("images"), str(plots))
         result["scenes"][name] = res
         ratio = f", mean ratio to unfiltered1024 {res['ratio_to_unfiltered1024_mean']:.3f}" if "per_seed" in res else ""
-        typer.echo(f"{name}: rmse unfiltered16 {res['rmse_unfiltered16']:.4g}, filtered16 {res['rmse_filtered16']:.4g}, "
-                   f"oidn16 {res['rmse_oidn16']:.4g}, unfiltered1024 {res['rmse_unfiltered1024']:.4g}, "
-                   f"equal-quality {res['equal_quality_spp']:.0f} spp, filter {res['filter_s_median'] * 1e3:.0f} ms{ratio}")
+        typer.echo(
+            f"{name}: rmse unfiltered16 {res['rmse_unfiltered16']:.4g}, filtered16 {res['rmse_filtered16']:.4g}, "
+            f"oidn16 {res['rmse_oidn16']:.4g}, unfiltered1024 {res['rmse_unfiltered1024']:.4g}, "
+            f"equal-quality {res['equal_quality_spp']:.0f} spp, filter {res['filter_s_median'] * 1e3:.0f} ms{ratio}"
+        )
     write_json(json_path, result)
 
 
@@ -293,11 +338,24 @@ def flatland(
     summary = fl.sweep(n, seed, progress=lambda it: tqdm(it, total=n, desc="flatland sweep", file=sys.stderr))
     fl.plot_sweep(summary, str(plots / "sweep.png"))
     result = {
-        "fig2": {**{k: fig2[k] for k in ("measured_b95", "measured_b99", "estimate", "support_bound", "input_bands", "config")},
-                 "paper_true_band": fl.PAPER_FIG2["true_band"], "paper_estimate": fl.PAPER_FIG2["estimate"]},
+        "fig2": {
+            **{
+                k: fig2[k]
+                for k in ("measured_b95", "measured_b99", "estimate", "support_bound", "input_bands", "config")
+            },
+            "paper_true_band": fl.PAPER_FIG2["true_band"],
+            "paper_estimate": fl.PAPER_FIG2["estimate"],
+        },
         "random": {k: v for k, v in summary.items() if k != "results"},
-        "random_configs": [{"config": r["config"], "measured_b95": r["measured_b95"], "measured_b99": r["measured_b99"],
-                            "estimate": r["estimate"]} for r in summary["results"]],
+        "random_configs": [
+            {
+                "config": r["config"],
+                "measured_b95": r["measured_b95"],
+                "measured_b99": r["measured_b99"],
+                "estimate": r["estimate"],
+            }
+            for r in summary["results"]
+        ],
         "rule": "band = smallest B holding 99 % (b95: 95 %) of the non-DC power; the same rule for Be, Bf, Brho",
     }
     write_json(json_path, result)

@@ -143,8 +143,10 @@ def analyse(cfg: FlatlandConfig) -> dict:
     bands = input_bands(cfg)
     lobe = lobe_power(cfg.exponent) if cfg.exponent is not None else None
     return {
-        "config": {**asdict(cfg), "lambda": cfg.lam}, "input_bands": bands,
-        "measured_b95": band_limit(freqs, power, 0.95), "measured_b99": band_limit(freqs, power, 0.99),
+        "config": {**asdict(cfg), "lambda": cfg.lam},
+        "input_bands": bands,
+        "measured_b95": band_limit(freqs, power, 0.95),
+        "measured_b99": band_limit(freqs, power, 0.99),
         "estimate": spectral_band(cfg.kappa, cfg.kappa, cfg.lam, random_environment_power(cfg), lobe),
         "support_bound": support_bound(cfg.kappa, cfg.lam, bands["Be"], bands["Bf"], bands.get("Brho")),
     }
@@ -161,12 +163,17 @@ def random_configs(n: int, seed: int = 0) -> list[FlatlandConfig]:
     out = []
     for i in range(n):
         glossy = i % 2 == 1
-        out.append(FlatlandConfig(
-            kappa=float(rng.uniform(-1, 1)), theta_occ=float(rng.uniform(-np.pi / 3, np.pi / 3)),
-            z=float(np.exp(rng.uniform(np.log(0.5), np.log(8)))), be=int(rng.integers(1, 11)),
-            exponent=float(2 ** rng.uniform(1, 7)) if glossy else None,
-            view=float(rng.uniform(-0.6, 0.6)), seed=int(rng.integers(0, 2**31)),
-        ))
+        out.append(
+            FlatlandConfig(
+                kappa=float(rng.uniform(-1, 1)),
+                theta_occ=float(rng.uniform(-np.pi / 3, np.pi / 3)),
+                z=float(np.exp(rng.uniform(np.log(0.5), np.log(8)))),
+                be=int(rng.integers(1, 11)),
+                exponent=float(2 ** rng.uniform(1, 7)) if glossy else None,
+                view=float(rng.uniform(-0.6, 0.6)),
+                seed=int(rng.integers(0, 2**31)),
+            )
+        )
     return out
 
 
@@ -180,18 +187,21 @@ def is_violation(result: dict, window: float) -> bool:
 def sweep(n: int = 500, seed: int = 0, progress=None) -> dict:
     window = window_band()
     results = []
-    for cfg in (progress(random_configs(n, seed)) if progress else random_configs(n, seed)):
+    for cfg in progress(random_configs(n, seed)) if progress else random_configs(n, seed):
         results.append(analyse(cfg))
     ratios = np.array([r["estimate"] / r["measured_b99"] for r in results])
     support = np.array([r["support_bound"] / r["measured_b99"] for r in results])
     glossy = np.array([r["config"]["exponent"] is not None for r in results])
     return {
-        "n": n, "seed": seed, "window_band": window,
+        "n": n,
+        "seed": seed,
+        "window_band": window,
         "violations": int(sum(is_violation(r, window) for r in results)),
         "median_ratio": float(np.median(ratios)),
         "median_ratio_diffuse": float(np.median(ratios[~glossy])),
         "median_ratio_glossy": float(np.median(ratios[glossy])),
-        "min_ratio": float(ratios.min()), "max_ratio": float(ratios.max()),
+        "min_ratio": float(ratios.min()),
+        "max_ratio": float(ratios.max()),
         "support_bound_violations": int(sum(r["support_bound"] + window < r["measured_b99"] for r in results)),
         "support_bound_median_ratio": float(np.median(support)),
         "results": results,
@@ -213,26 +223,47 @@ def plot_fig2(cfg: FlatlandConfig, path: str) -> None:
     g = np.fft.fftshift(np.abs(np.fft.fft2(li_v - li_v.mean())) ** 2)
     wx = 2 * np.pi * np.fft.fftshift(np.fft.fftfreq(N_X, d=X_EXTENT / N_X))
     wt = 2 * np.pi * np.fft.fftshift(np.fft.fftfreq(N_THETA, d=2 * np.pi / N_THETA))
-    ax[1].imshow(np.log10(g.T + 1e-12 * g.max()), aspect="auto", origin="lower", extent=[wx[0], wx[-1], wt[0], wt[-1]], cmap="viridis")
+    ax[1].imshow(
+        np.log10(g.T + 1e-12 * g.max()),
+        aspect="auto",
+        origin="lower",
+        extent=[wx[0], wx[-1], wt[0], wt[-1]],
+        cmap="viridis",
+    )
     ax[1].set(xlim=(-8, 8), ylim=(-20, 20), xlabel="Omega_x", ylabel="Omega_theta", title="(b) log |G^|^2 of Li x V")
     _, (kh, p) = random_environment(cfg.be, cfg.seed)
-    ax[2].stem(kh, p / p.max(), linefmt="C0-", markerfmt="C0o", basefmt=" ", label=f"Le (Be = {res['input_bands']['Be']:.1f})")
+    ax[2].stem(
+        kh, p / p.max(), linefmt="C0-", markerfmt="C0o", basefmt=" ", label=f"Le (Be = {res['input_bands']['Be']:.1f})"
+    )
     if cfg.exponent is not None:
         rho = np.abs(np.fft.rfft(phong_lobe(theta_grid(), cfg.exponent))) ** 2
         k = np.arange(rho.size)
-        ax[2].plot(k[1:40], rho[1:40] / rho[1:].max(), "C1.-", label=f"rho, n={cfg.exponent:g} (Brho = {res['input_bands']['Brho']:.1f})")
-    ax[2].set(xlabel="Omega_theta (harmonic)", ylabel="normalised power", title="(c) 1D spectra of Le and rho", xlim=(0, 30))
+        ax[2].plot(
+            k[1:40],
+            rho[1:40] / rho[1:].max(),
+            "C1.-",
+            label=f"rho, n={cfg.exponent:g} (Brho = {res['input_bands']['Brho']:.1f})",
+        )
+    ax[2].set(
+        xlabel="Omega_theta (harmonic)", ylabel="normalised power", title="(c) 1D spectra of Le and rho", xlim=(0, 30)
+    )
     ax[2].legend()
     _, _, freqs, power = irradiance_spectrum(cfg)
     keep = freqs <= 12
     ax[3].semilogy(freqs[keep], power[keep] / power[keep].max(), "k-")
-    for val, style, label in ((res["measured_b95"], "C2--", "measured b95"), (res["measured_b99"], "C2-", "measured b99"),
-                              (res["estimate"], "C3-", "our estimate"), (res["support_bound"], "C4-.", "support bound"),
-                              (PAPER_FIG2["estimate"], "C7:", "paper eq. 17")):
+    for val, style, label in (
+        (res["measured_b95"], "C2--", "measured b95"),
+        (res["measured_b99"], "C2-", "measured b99"),
+        (res["estimate"], "C3-", "our estimate"),
+        (res["support_bound"], "C4-.", "support bound"),
+        (PAPER_FIG2["estimate"], "C7:", "paper eq. 17"),
+    ):
         ax[3].axvline(val, color=style[:2], linestyle=style[2:] or "-", label=f"{label} {val:.2f}")
     ax[3].set(xlabel="Omega_x", ylabel="power", title="(d) spectrum of E(x)", ylim=(1e-8, 1.5))
     ax[3].legend(fontsize=8)
-    fig.suptitle(f"kappa={cfg.kappa}, theta_occ={cfg.theta_occ:.3f}, z={cfg.z}, lambda={cfg.lam:.3f}, Be={cfg.be}, n={cfg.exponent}")
+    fig.suptitle(
+        f"kappa={cfg.kappa}, theta_occ={cfg.theta_occ:.3f}, z={cfg.z}, lambda={cfg.lam:.3f}, Be={cfg.be}, n={cfg.exponent}"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -253,7 +284,11 @@ def plot_sweep(summary: dict, path: str) -> None:
     ax[0].loglog(m[g], e[g], "C1.", label="glossy")
     lim = [min(m.min(), e.min()) * 0.8, max(m.max(), e.max()) * 1.2]
     ax[0].plot(lim, lim, "k-", lw=1, label="estimate = measured b99")
-    ax[0].set(xlabel="measured b99", ylabel="estimate", title=f"{summary['n']} random set-ups, {summary['violations']} violations")
+    ax[0].set(
+        xlabel="measured b99",
+        ylabel="estimate",
+        title=f"{summary['n']} random set-ups, {summary['violations']} violations",
+    )
     ax[0].legend()
     ax[1].hist([e[~g] / m[~g], e[g] / m[g]], bins=40, stacked=True, label=["diffuse", "glossy"])
     ax[1].axvline(summary["median_ratio"], color="k", label=f"median {summary['median_ratio']:.2f}")

@@ -38,8 +38,13 @@ from ..timing import warm_times
 from . import groundtruth
 from .filter_quality import mean_frames, rmse
 
-METHODS = ("mixray_filtered16", "mixray_unfiltered16", "mixray_unfiltered1024", "path_equal_time",
-           "path_equal_time_oidn")
+METHODS = (
+    "mixray_filtered16",
+    "mixray_unfiltered16",
+    "mixray_unfiltered1024",
+    "path_equal_time",
+    "path_equal_time_oidn",
+)
 
 
 def scene_folder(root: str, name: str) -> str:
@@ -48,9 +53,13 @@ def scene_folder(root: str, name: str) -> str:
     folder = os.path.join(root, name)
     for f in ("scene.toml", "groundtruth.exr", "color.exr", "depth.exr"):
         if not os.path.isfile(os.path.join(folder, f)):
-            raise InputError(os.path.join(folder, f), "--data", "missing: give the folder that holds the "
-                             "ground-truth scenes (examples/groundtruth in the repository; python "
-                             "examples/groundtruth/build.py makes them)")
+            raise InputError(
+                os.path.join(folder, f),
+                "--data",
+                "missing: give the folder that holds the "
+                "ground-truth scenes (examples/groundtruth in the repository; python "
+                "examples/groundtruth/build.py makes them)",
+            )
     return folder
 
 
@@ -68,8 +77,12 @@ def flip(x, y, white: float) -> float:
 
 
 def metrics(image, truth, white, time_s) -> dict:
-    return {"rmse": rmse(image, truth), "relmse": relmse(image, truth), "flip": flip(image, truth, white),
-            "time_s": time_s}
+    return {
+        "rmse": rmse(image, truth),
+        "relmse": relmse(image, truth),
+        "flip": flip(image, truth, white),
+        "time_s": time_s,
+    }
 
 
 def _warm_time(fn, repeats: int) -> tuple[float, object]:
@@ -82,7 +95,9 @@ def path_convergence(mts_scene, truth, max_spp: int, repeats: int) -> tuple[list
     """RMSE and warm time of Mitsuba path tracing at 1, 2, 4, .. max_spp, and the images."""
     curve, images, spp = [], {}, 1
     while spp <= max_spp:
-        t, images[spp] = _warm_time(lambda: groundtruth.render_image(mts_scene, spp, seed=7), repeats if spp <= 64 else 1)
+        t, images[spp] = _warm_time(
+            lambda n=spp: groundtruth.render_image(mts_scene, n, seed=7), repeats if spp <= 64 else 1
+        )
         curve.append({"spp": spp, "time_s": t, "rmse": rmse(images[spp], truth)})
         spp *= 2
     return curve, images
@@ -123,8 +138,13 @@ def occlusion_agreement(renderer: Renderer, gt, buffers: dict, rays_per_pixel: i
     true_hit = real.ray_test(mi.Ray3f(origin, d))
     dr.eval(ss_hit, true_hit)
     ss_hit, true_hit = np.array(ss_hit), np.array(true_hit)
-    return {"rays": int(len(pos)), "true_occluded": float(true_hit.mean()), "screen_space_occluded": float(ss_hit.mean()),
-            "missed_occluders": float((true_hit & ~ss_hit).mean()), "false_occluders": float((ss_hit & ~true_hit).mean())}
+    return {
+        "rays": int(len(pos)),
+        "true_occluded": float(true_hit.mean()),
+        "screen_space_occluded": float(ss_hit.mean()),
+        "missed_occluders": float((true_hit & ~ss_hit).mean()),
+        "false_occluders": float((ss_hit & ~true_hit).mean()),
+    }
 
 
 def evaluate(name: str, folder: str, repeats: int = 3, max_spp: int = 1024, progress=None) -> dict:
@@ -154,10 +174,21 @@ def evaluate(name: str, folder: str, repeats: int = 3, max_spp: int = 1024, prog
 
     t_oidn, oidn_img = _warm_time(lambda: pyoidn.denoise(np.ascontiguousarray(path_img, np.float32), hdr=True), repeats)
 
-    images = {"groundtruth": truth, "mixray_filtered16": frame.composite, "mixray_unfiltered16": unfiltered,
-              "mixray_unfiltered1024": converged, "path_equal_time": path_img, "path_equal_time_oidn": oidn_img}
-    times = {"mixray_filtered16": t_ours, "mixray_unfiltered16": t_unf, "mixray_unfiltered1024": t_1024,
-             "path_equal_time": equal["time_s"], "path_equal_time_oidn": equal["time_s"] + t_oidn}
+    images = {
+        "groundtruth": truth,
+        "mixray_filtered16": frame.composite,
+        "mixray_unfiltered16": unfiltered,
+        "mixray_unfiltered1024": converged,
+        "path_equal_time": path_img,
+        "path_equal_time_oidn": oidn_img,
+    }
+    times = {
+        "mixray_filtered16": t_ours,
+        "mixray_unfiltered16": t_unf,
+        "mixray_unfiltered1024": t_1024,
+        "path_equal_time": equal["time_s"],
+        "path_equal_time_oidn": equal["time_s"] + t_oidn,
+    }
     methods = {m: metrics(images[m], truth, white, times[m]) for m in METHODS}
     methods["path_equal_time"]["spp"] = equal["spp"]
     target = methods["mixray_filtered16"]["rmse"]
@@ -167,21 +198,31 @@ def evaluate(name: str, folder: str, repeats: int = 3, max_spp: int = 1024, prog
     m_virtual = converged_buf.M < 1
     changed = (~m_virtual) & (np.abs(truth - scene.capture.color).max(-1) > 0.02 * white)
     regions = {"virtual_pixels": m_virtual, "real_changed_by_virtual": changed, "real_unchanged": ~m_virtual & ~changed}
-    method_regions = {k: {"fraction": float(v.mean()), "rmse": rmse(converged[v], truth[v]) if v.any() else None,
-                          "share_of_squared_error": float(((converged[v] - truth[v]) ** 2).sum()
-                                                          / max(((converged - truth) ** 2).sum(), 1e-30))}
-                      for k, v in regions.items()}
+    method_regions = {
+        k: {
+            "fraction": float(v.mean()),
+            "rmse": rmse(converged[v], truth[v]) if v.any() else None,
+            "share_of_squared_error": float(
+                ((converged[v] - truth[v]) ** 2).sum() / max(((converged - truth) ** 2).sum(), 1e-30)
+            ),
+        }
+        for k, v in regions.items()
+    }
     # Even a perfect filter leaves the method error: the speed-up it would allow.
     t_method, _ = time_to_reach(curve, rmse(converged, truth))
     return {
         "methods": methods,
         "speedup_if_filter_error_were_zero": t_method / t_ours,
         "occlusion_from_virtual_surfaces": occlusion_agreement(renderer, groundtruth.SCENES[name], frame.buffers),
-        "equal_quality_speedup": t_needed / t_ours, "equal_quality_path_time_s": t_needed,
+        "equal_quality_speedup": t_needed / t_ours,
+        "equal_quality_path_time_s": t_needed,
         "equal_quality_extrapolated": extrapolated,
-        "filter_error_rmse": rmse(frame.composite, converged), "method_error_rmse": rmse(converged, truth),
-        "method_error_regions": method_regions, "path_convergence": curve,
-        "resolution": [truth.shape[1], truth.shape[0]], "images": images,
+        "filter_error_rmse": rmse(frame.composite, converged),
+        "method_error_rmse": rmse(converged, truth),
+        "method_error_regions": method_regions,
+        "path_convergence": curve,
+        "resolution": [truth.shape[1], truth.shape[0]],
+        "images": images,
     }
 
 
@@ -214,8 +255,12 @@ def plot_scene(name: str, result: dict, out_dir: str) -> list[str]:
     fig, a = plt.subplots(figsize=(6.5, 4.5))
     curve = result["path_convergence"]
     a.loglog([c["time_s"] for c in curve], [c["rmse"] for c in curve], "o-", label="Mitsuba path (1..1024 spp)")
-    for k, marker in (("mixray_filtered16", "*"), ("mixray_unfiltered16", "s"), ("mixray_unfiltered1024", "D"),
-                      ("path_equal_time_oidn", "^")):
+    for k, marker in (
+        ("mixray_filtered16", "*"),
+        ("mixray_unfiltered16", "s"),
+        ("mixray_unfiltered1024", "D"),
+        ("path_equal_time_oidn", "^"),
+    ):
         m = result["methods"][k]
         a.loglog([m["time_s"]], [m["rmse"]], marker, markersize=11, label=k)
     a.axhline(result["method_error_rmse"], color="grey", ls="--", lw=1, label="mixray method error (converged)")
@@ -232,42 +277,60 @@ def plot_scene(name: str, result: dict, out_dir: str) -> list[str]:
 
 def write_report(results: dict, out_dir: str, machine: str) -> str:
     """report.md: per scene the metrics table, images, error maps and error-vs-time plot."""
-    lines = ["# mixray against path-traced ground truth", "",
-             "Regions: virtual pixels; real pixels the virtual objects change (|truth - L_cam| > 2 % of "
-             "white); the rest. Occlusion: rays from virtual surfaces blocked by the true real geometry "
-             "but not by the screen-space march (missed occluders), and the reverse.", "",
-             f"Machine: {machine}. Times warm, medians, measured in one run.", ""]
+    lines = [
+        "# mixray against path-traced ground truth",
+        "",
+        "Regions: virtual pixels; real pixels the virtual objects change (|truth - L_cam| > 2 % of "
+        "white); the rest. Occlusion: rays from virtual surfaces blocked by the true real geometry "
+        "but not by the screen-space march (missed occluders), and the reverse.",
+        "",
+        f"Machine: {machine}. Times warm, medians, measured in one run.",
+        "",
+    ]
     for name, r in results.items():
         lines += [f"## {name}", "", "| method | RMSE | relMSE | FLIP | time (s) |", "|---|---|---|---|---|"]
         for m, v in r["methods"].items():
             extra = f" ({v['spp']} spp)" if "spp" in v else ""
             lines.append(f"| {m}{extra} | {v['rmse']:.4f} | {v['relmse']:.4f} | {v['flip']:.4f} | {v['time_s']:.3f} |")
         why = " (extrapolated beyond 1024 spp)" if r["equal_quality_extrapolated"] else ""
-        lines += ["", f"equal_quality_speedup: **{r['equal_quality_speedup']:.1f}x**{why}; filter error "
-                  f"{r['filter_error_rmse']:.4f}, method error {r['method_error_rmse']:.4f}. With no filter "
-                  f"error at all (mixray's converged answer in 16-spp time) the speed-up would be "
-                  f"{r['speedup_if_filter_error_were_zero']:.1f}x: the method error caps it.", "",
-                  "| method-error region | pixels | RMSE | share of squared error |", "|---|---|---|---|"]
+        lines += [
+            "",
+            f"equal_quality_speedup: **{r['equal_quality_speedup']:.1f}x**{why}; filter error "
+            f"{r['filter_error_rmse']:.4f}, method error {r['method_error_rmse']:.4f}. With no filter "
+            f"error at all (mixray's converged answer in 16-spp time) the speed-up would be "
+            f"{r['speedup_if_filter_error_were_zero']:.1f}x: the method error caps it.",
+            "",
+            "| method-error region | pixels | RMSE | share of squared error |",
+            "|---|---|---|---|",
+        ]
         for k, v in r["method_error_regions"].items():
-            lines.append(f"| {k} | {v['fraction']:.1%} | {v['rmse'] if v['rmse'] is None else round(v['rmse'], 4)} | "
-                         f"{v['share_of_squared_error']:.1%} |")
+            lines.append(
+                f"| {k} | {v['fraction']:.1%} | {v['rmse'] if v['rmse'] is None else round(v['rmse'], 4)} | "
+                f"{v['share_of_squared_error']:.1%} |"
+            )
         occ = r["occlusion_from_virtual_surfaces"]
         if occ["rays"]:
-            lines += ["", f"Rays from virtual surfaces: truly occluded {occ['true_occluded']:.1%}, occluded in "
-                      f"screen space {occ['screen_space_occluded']:.1%}; missed occluders "
-                      f"{occ['missed_occluders']:.1%}, false occluders {occ['false_occluders']:.1%}."]
+            lines += [
+                "",
+                f"Rays from virtual surfaces: truly occluded {occ['true_occluded']:.1%}, occluded in "
+                f"screen space {occ['screen_space_occluded']:.1%}; missed occluders "
+                f"{occ['missed_occluders']:.1%}, false occluders {occ['false_occluders']:.1%}.",
+            ]
         lines += ["", f"![{name}]({name}_images.png)", "", f"![{name} error vs time]({name}_error_vs_time.png)", ""]
-    lines += ["## Causes of the method error", "",
-              "* Screen-space misses: a real occluder outside the image (or behind a visible surface) "
-              "does not block or reflect for mixray; see the missed-occluder fractions above. The virtual "
-              "objects, lit by sky the true scene hides, carry most of the squared method error (the "
-              "virtual_pixels rows above).",
-              "* Diffuse-only real surfaces: none here by construction (the synthetic real surfaces are "
-              "diffuse).",
-              "* One bounce: both sides trace max_depth 3; mixray's real radiance at a secondary hit is "
-              "L_cam, which already holds that surface's own first bounce (a second bounce the truth lacks).",
-              "* Depth quantisation: none here (exact float depth); on Kinect data it adds to the misses.",
-              "* Real pixels the virtual objects do not change keep L_cam up to the E_rv / E_r noise.", ""]
+    lines += [
+        "## Causes of the method error",
+        "",
+        "* Screen-space misses: a real occluder outside the image (or behind a visible surface) "
+        "does not block or reflect for mixray; see the missed-occluder fractions above. The virtual "
+        "objects, lit by sky the true scene hides, carry most of the squared method error (the "
+        "virtual_pixels rows above).",
+        "* Diffuse-only real surfaces: none here by construction (the synthetic real surfaces are diffuse).",
+        "* One bounce: both sides trace max_depth 3; mixray's real radiance at a secondary hit is "
+        "L_cam, which already holds that surface's own first bounce (a second bounce the truth lacks).",
+        "* Depth quantisation: none here (exact float depth); on Kinect data it adds to the misses.",
+        "* Real pixels the virtual objects do not change keep L_cam up to the E_rv / E_r noise.",
+        "",
+    ]
     path = os.path.join(out_dir, "report.md")
     write_text(path, "\n".join(lines) + "\n")
     return path

@@ -109,14 +109,21 @@ def run_bench(scene_path, repeats: int = 5, peer: bool = True, profile: bool = F
     rays, ray_seconds = count_virtual_rays(renderer)
     h, w = scene.capture.shape
     result = {
-        "scene": str(scene_path), "variant": mi.variant(), "resolution": [w, h],
+        "scene": str(scene_path),
+        "variant": mi.variant(),
+        "resolution": [w, h],
         "samples": {"aa": scene.trace.aa, "secondary": scene.trace.secondary},
-        "repeats": repeats, "warm": True,
-        "frame_s_median": statistics.median(frame_times), "frame_s_all": frame_times,
-        "stages_s": stages, "setup_s": renderer.setup_timings,
+        "repeats": repeats,
+        "warm": True,
+        "frame_s_median": statistics.median(frame_times),
+        "frame_s_all": frame_times,
+        "stages_s": stages,
+        "setup_s": renderer.setup_timings,
         "virtual_rays_per_frame": rays,
         "virtual_rays_per_s": rays / ray_seconds if ray_seconds > 0 else None,
-        "raw_ray_test_per_s": raw_ray_test_rate(renderer, max(rays, 1), repeats) if not renderer.virtual.empty else None,
+        "raw_ray_test_per_s": raw_ray_test_rate(renderer, max(rays, 1), repeats)
+        if not renderer.virtual.empty
+        else None,
     }
     if result["virtual_rays_per_s"] and result["raw_ray_test_per_s"]:
         result["virtual_vs_raw"] = result["virtual_rays_per_s"] / result["raw_ray_test_per_s"]

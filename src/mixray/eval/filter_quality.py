@@ -40,7 +40,7 @@ def mean_frames(renderer: Renderer, seeds, progress=None) -> tuple[np.ndarray, d
     never composites averaged, whose ratios E_rv / E_r would keep the 16-spp ratio bias)."""
     acc, last = None, None
     seeds = list(seeds)
-    for s in (progress(seeds) if progress else seeds):
+    for s in progress(seeds) if progress else seeds:
         last = renderer.render(seed=s, filtered=False).buffers
         if acc is None:
             acc = {k: getattr(last, k).astype(np.float64) for k in AVERAGED}
@@ -96,27 +96,45 @@ def evaluate_scene(scene, reference_spp: int = 4096, repeats: int = 5, progress=
         oidn_times.append(time.perf_counter() - t0)
 
     r_u16, r_f16, r_u1024 = rmse(unfiltered, ref), rmse(frame.composite, ref), rmse(u1024, ref)
-    per_buffer = {k: {"rmse_unfiltered16": rmse(getattr(frame.buffers, k), getattr(ref_buf, k)),
-                      "rmse_filtered16": rmse(getattr(frame.filtered, k), getattr(ref_buf, k))}
-                  for k in IRRADIANCE_BUFFERS}
+    per_buffer = {
+        k: {
+            "rmse_unfiltered16": rmse(getattr(frame.buffers, k), getattr(ref_buf, k)),
+            "rmse_filtered16": rmse(getattr(frame.filtered, k), getattr(ref_buf, k)),
+        }
+        for k in IRRADIANCE_BUFFERS
+    }
     result = {
         "seed": seeds[0],
-        "rmse_unfiltered16": r_u16, "rmse_filtered16": r_f16, "rmse_oidn16": rmse(oidn, ref),
-        "rmse_unfiltered1024": r_u1024, "unfiltered1024_seeds": [u1024_seeds.start, u1024_seeds.stop - 1],
+        "rmse_unfiltered16": r_u16,
+        "rmse_filtered16": r_f16,
+        "rmse_oidn16": rmse(oidn, ref),
+        "rmse_unfiltered1024": r_u1024,
+        "unfiltered1024_seeds": [u1024_seeds.start, u1024_seeds.stop - 1],
         "equal_quality_spp": 16 * (r_u16 / r_f16) ** 2,
         "silhouette_fraction": float(silhouette.mean()),
-        "without_silhouettes": {name: rmse(img[~silhouette], ref[~silhouette]) for name, img in
-                                (("rmse_unfiltered16", unfiltered), ("rmse_filtered16", frame.composite),
-                                 ("rmse_oidn16", oidn), ("rmse_unfiltered1024", u1024))},
-        "reference_spp": 16 * n_ref, "reference_noise_rmse": r_u16 / np.sqrt(n_ref),
-        "filter_s_median": statistics.median(filter_times), "oidn_s_median": statistics.median(oidn_times),
-        "per_buffer": per_buffer, "environment_band": renderer.env_band,
+        "without_silhouettes": {
+            name: rmse(img[~silhouette], ref[~silhouette])
+            for name, img in (
+                ("rmse_unfiltered16", unfiltered),
+                ("rmse_filtered16", frame.composite),
+                ("rmse_oidn16", oidn),
+                ("rmse_unfiltered1024", u1024),
+            )
+        },
+        "reference_spp": 16 * n_ref,
+        "reference_noise_rmse": r_u16 / np.sqrt(n_ref),
+        "filter_s_median": statistics.median(filter_times),
+        "oidn_s_median": statistics.median(oidn_times),
+        "per_buffer": per_buffer,
+        "environment_band": renderer.env_band,
         "images": {"reference": ref, "unfiltered16": unfiltered, "filtered16": frame.composite, "oidn16": oidn},
     }
     if len(seeds) > 1:
         per_seed = [{"seed": seeds[0], "rmse_filtered16": r_f16}]
-        per_seed += [{"seed": s, "rmse_filtered16": rmse(renderer.render(seed=s, filtered=True).composite, ref)}
-                     for s in seeds[1:]]
+        per_seed += [
+            {"seed": s, "rmse_filtered16": rmse(renderer.render(seed=s, filtered=True).composite, ref)}
+            for s in seeds[1:]
+        ]
         for r in per_seed:
             r["ratio_to_unfiltered1024"] = r["rmse_filtered16"] / r_u1024
         result["per_seed"] = per_seed

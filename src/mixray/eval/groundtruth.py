@@ -36,12 +36,19 @@ MAX_DEPTH = 3  # Mitsuba path length: camera -> surface -> surface -> environmen
 
 # --- the scenes ----------------------------------------------------------------------------
 
+
 def _diffuse(rgb=None, checker=None):
     if checker is not None:
         c0, c1, scale = checker
-        return {"type": "diffuse", "reflectance": {"type": "checkerboard", "color0": {"type": "rgb", "value": c0},
-                                                   "color1": {"type": "rgb", "value": c1},
-                                                   "to_uv": _scalar_transform(np.diag([scale, scale, 1, 1]))}}
+        return {
+            "type": "diffuse",
+            "reflectance": {
+                "type": "checkerboard",
+                "color0": {"type": "rgb", "value": c0},
+                "color1": {"type": "rgb", "value": c1},
+                "to_uv": _scalar_transform(np.diag([scale, scale, 1, 1])),
+            },
+        }
     return {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(rgb)}}
 
 
@@ -69,8 +76,11 @@ def desk_real() -> dict:
     """Table top (checker wood-ish), back wall, two boxes and a stack of books."""
     return {
         "table": _floor(0.35, 2.0, _diffuse(checker=([0.55, 0.38, 0.22], [0.45, 0.30, 0.17], 16.0))),
-        "wall": {"type": "rectangle", "to_world": _trs((0, -0.6, 2.6), (0, 180, 0), (2.0, 1.0, 1)),
-                 "bsdf": _diffuse([0.7, 0.7, 0.65])},
+        "wall": {
+            "type": "rectangle",
+            "to_world": _trs((0, -0.6, 2.6), (0, 180, 0), (2.0, 1.0, 1)),
+            "bsdf": _diffuse([0.7, 0.7, 0.65]),
+        },
         "box_red": _box((-0.45, 0.25, 1.9), (0.12, 0.10, 0.12), _diffuse([0.7, 0.15, 0.12]), yaw=20),
         "box_blue": _box((0.5, 0.22, 2.2), (0.10, 0.13, 0.10), _diffuse([0.15, 0.3, 0.7]), yaw=-15),
         "book_1": _box((0.05, 0.335, 2.25), (0.16, 0.015, 0.11), _diffuse([0.2, 0.55, 0.25]), yaw=10),
@@ -88,20 +98,30 @@ def outdoor_real() -> dict:
 
 def curved_real() -> dict:
     """A floor and wall with two real cylinders (capped) and a real sphere around the virtual objects."""
+
     def cylinder(x, z, r, h, rgb):
         bsdf = _diffuse(rgb)
         return {"type": "cylinder", "p0": [x, 0.4, z], "p1": [x, 0.4 - h, z], "radius": r, "bsdf": bsdf}
 
     return {
         "floor": _floor(0.4, 2.0, _diffuse([0.6, 0.6, 0.6])),
-        "wall": {"type": "rectangle", "to_world": _trs((0, -0.6, 3.0), (0, 180, 0), (2.5, 1.0, 1)),
-                 "bsdf": _diffuse([0.65, 0.68, 0.7])},
+        "wall": {
+            "type": "rectangle",
+            "to_world": _trs((0, -0.6, 3.0), (0, 180, 0), (2.5, 1.0, 1)),
+            "bsdf": _diffuse([0.65, 0.68, 0.7]),
+        },
         "cyl_a": cylinder(-0.35, 1.9, 0.1, 0.35, [0.75, 0.3, 0.2]),
-        "cap_a": {"type": "disk", "to_world": _trs((-0.35, 0.05, 1.9), (90, 0, 0), (0.1, 0.1, 1)),
-                  "bsdf": _diffuse([0.75, 0.3, 0.2])},
+        "cap_a": {
+            "type": "disk",
+            "to_world": _trs((-0.35, 0.05, 1.9), (90, 0, 0), (0.1, 0.1, 1)),
+            "bsdf": _diffuse([0.75, 0.3, 0.2]),
+        },
         "cyl_b": cylinder(0.4, 2.1, 0.12, 0.3, [0.2, 0.5, 0.75]),
-        "cap_b": {"type": "disk", "to_world": _trs((0.4, 0.1, 2.1), (90, 0, 0), (0.12, 0.12, 1)),
-                  "bsdf": _diffuse([0.2, 0.5, 0.75])},
+        "cap_b": {
+            "type": "disk",
+            "to_world": _trs((0.4, 0.1, 2.1), (90, 0, 0), (0.12, 0.12, 1)),
+            "bsdf": _diffuse([0.2, 0.5, 0.75]),
+        },
         "sphere": {"type": "sphere", "center": [0.05, 0.28, 2.35], "radius": 0.12, "bsdf": _diffuse([0.8, 0.8, 0.75])},
     }
 
@@ -137,12 +157,15 @@ def mitsuba_scene(gt: GroundTruthScene, environment, objects=(), spp: int = 16, 
         shape = load_shape(obj)
         shape.set_bsdf(mi.load_dict(material_bsdf(obj.material)))
         shapes[f"virtual_{i}"] = shape
-    return mi.load_dict({
-        "type": "scene",
-        "integrator": {"type": "path", "max_depth": max_depth, "hide_emitters": False},
-        "sensor": mitsuba_sensor(gt.intrinsics, camera_pose(gt.pitch_deg), gt.width, gt.height, spp),
-        "env": mitsuba_envmap(environment), **shapes,
-    })
+    return mi.load_dict(
+        {
+            "type": "scene",
+            "integrator": {"type": "path", "max_depth": max_depth, "hide_emitters": False},
+            "sensor": mitsuba_sensor(gt.intrinsics, camera_pose(gt.pitch_deg), gt.width, gt.height, spp),
+            "env": mitsuba_envmap(environment),
+            **shapes,
+        }
+    )
 
 
 def real_scene(gt: GroundTruthScene):

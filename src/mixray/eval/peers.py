@@ -26,12 +26,20 @@ def mitsuba_sensor(intr: Intrinsics, cam_to_world: np.ndarray, width: int, heigh
     # OpenCV camera (x right, y down) -> Mitsuba camera (x left, y up): flip x and y.
     flip = np.diag([-1.0, -1.0, 1.0, 1.0])
     return {
-        "type": "perspective", "fov_axis": "y", "near_clip": NEAR_CLIP_M, "fov": float(np.degrees(2 * np.arctan(height / (2 * intr.fy)))),
+        "type": "perspective",
+        "fov_axis": "y",
+        "near_clip": NEAR_CLIP_M,
+        "fov": float(np.degrees(2 * np.arctan(height / (2 * intr.fy)))),
         "principal_point_offset_x": float((intr.cx + 0.5 - width / 2) / width),
         "principal_point_offset_y": float((intr.cy + 0.5 - height / 2) / height),
         "to_world": mi.ScalarTransform4f((np.asarray(cam_to_world) @ flip).tolist()),
-        "film": {"type": "hdrfilm", "width": width, "height": height, "rfilter": {"type": "box"},
-                 "pixel_format": "rgb"},
+        "film": {
+            "type": "hdrfilm",
+            "width": width,
+            "height": height,
+            "rfilter": {"type": "box"},
+            "pixel_format": "rgb",
+        },
         "sampler": {"type": "independent", "sample_count": spp},
     }
 
@@ -41,8 +49,11 @@ def mitsuba_envmap(environment) -> dict:
     x and y negated)."""
     env_to_world = np.eye(4)
     env_to_world[:3, :3] = environment.env_to_world @ np.diag([-1.0, -1.0, 1.0])
-    return {"type": "envmap", "bitmap": mi.Bitmap(environment.radiance),
-            "to_world": mi.ScalarTransform4f(env_to_world.tolist())}
+    return {
+        "type": "envmap",
+        "bitmap": mi.Bitmap(environment.radiance),
+        "to_world": mi.ScalarTransform4f(env_to_world.tolist()),
+    }
 
 
 _REGISTERED = False
@@ -53,6 +64,7 @@ def register_phong() -> None:
     global _REGISTERED
     if _REGISTERED:
         return
+
     class PhongBSDF(mi.BSDF):
         """Modified Phong: k_d / pi + k_s (n + 2) / (2 pi) cos^n(alpha), front side only."""
 
@@ -75,8 +87,9 @@ def register_phong() -> None:
             front = active & (mi.Frame3f.cos_theta(si.wi) > 0) & (cos_o > 0)
             lobe, _ = self._lobe(si.wi, wo)
             f = self.k_d / np.pi + self.k_s * ((self.exponent + 2) / (2 * np.pi) * lobe)
-            pdf = ((1 - self.lobe_probability) * cos_o / np.pi
-                   + self.lobe_probability * (self.exponent + 1) / (2 * np.pi) * lobe)
+            pdf = (1 - self.lobe_probability) * cos_o / np.pi + self.lobe_probability * (self.exponent + 1) / (
+                2 * np.pi
+            ) * lobe
             return dr.select(front, f * cos_o, 0.0), dr.select(front, pdf, 0.0)
 
         def sample(self, ctx, si, sample1, sample2, active=True):
@@ -85,8 +98,9 @@ def register_phong() -> None:
             sin_a = dr.sqrt(dr.maximum(1.0 - cos_a * cos_a, 0.0))
             phi = 2 * np.pi * sample2.y
             d_lobe = mi.Frame3f(mirror).to_world(mi.Vector3f(sin_a * dr.cos(phi), sin_a * dr.sin(phi), cos_a))
-            wo = dr.normalize(dr.select(sample1 < self.lobe_probability, d_lobe,
-                                        mi.warp.square_to_cosine_hemisphere(sample2)))
+            wo = dr.normalize(
+                dr.select(sample1 < self.lobe_probability, d_lobe, mi.warp.square_to_cosine_hemisphere(sample2))
+            )
             value, pdf = self._value_pdf(si, wo, active)
             bs = mi.BSDFSample3f()
             bs.wo, bs.pdf, bs.eta = wo, pdf, 1.0
@@ -119,8 +133,12 @@ def material_bsdf(material) -> dict:
     if not material.glossy:
         return material.bsdf_dict()
     register_phong()
-    return {"type": "mixray_phong", "k_d": {"type": "rgb", "value": list(material.albedo)},
-            "k_s": {"type": "rgb", "value": list(material.specular)}, "exponent": float(material.exponent)}
+    return {
+        "type": "mixray_phong",
+        "k_d": {"type": "rgb", "value": list(material.albedo)},
+        "k_s": {"type": "rgb", "value": list(material.specular)},
+        "exponent": float(material.exponent),
+    }
 
 
 def depth_mesh(renderer, max_edge_ratio: float = 0.05):
@@ -135,11 +153,18 @@ def depth_mesh(renderer, max_edge_ratio: float = 0.05):
     a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
     faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
     z = rm.depth_filled_m.ravel()
-    edge = np.max(np.stack([np.linalg.norm(p[faces[:, i]] - p[faces[:, (i + 1) % 3]], axis=1) for i in range(3)]), axis=0)
+    edge = np.max(
+        np.stack([np.linalg.norm(p[faces[:, i]] - p[faces[:, (i + 1) % 3]], axis=1) for i in range(3)]), axis=0
+    )
     faces = faces[edge < max_edge_ratio * z[faces].min(axis=1)]
     mesh = mi.Mesh("real_world", h * w, len(faces), has_vertex_normals=False, has_vertex_texcoords=False)
-    mesh.add_attribute("vertex_color", 3, (renderer.scene.capture.color.reshape(-1, 3) /
-                                           max(float(renderer.scene.capture.color.max()), 1e-6)).ravel().tolist())
+    mesh.add_attribute(
+        "vertex_color",
+        3,
+        (renderer.scene.capture.color.reshape(-1, 3) / max(float(renderer.scene.capture.color.max()), 1e-6))
+        .ravel()
+        .tolist(),
+    )
     params = mi.traverse(mesh)
     params["vertex_positions"] = mi.Float(p.astype(np.float32).ravel())
     params["faces"] = mi.UInt32(faces.astype(np.uint32).ravel())
@@ -153,11 +178,13 @@ def peer_scene(renderer, spp: int = 16):
     s = renderer.scene
     intr, (h, w) = s.capture.intrinsics, s.capture.shape
     objects = {f"object_{i}": load_shape(o) for i, o in enumerate(s.objects)}
-    return mi.load_dict({
-        "type": "scene",
-        "integrator": {"type": "path", "max_depth": 3},
-        "sensor": mitsuba_sensor(intr, s.capture.cam_to_world, w, h, spp),
-        "env": mitsuba_envmap(s.environment),
-        "real": depth_mesh(renderer),
-        **objects,
-    })
+    return mi.load_dict(
+        {
+            "type": "scene",
+            "integrator": {"type": "path", "max_depth": 3},
+            "sensor": mitsuba_sensor(intr, s.capture.cam_to_world, w, h, spp),
+            "env": mitsuba_envmap(s.environment),
+            "real": depth_mesh(renderer),
+            **objects,
+        }
+    )

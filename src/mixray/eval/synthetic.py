@@ -8,8 +8,17 @@ from ..render.camera import Intrinsics, pixel_directions
 from ..render.capture import Capture
 
 
-def plane_capture(point_world, normal_world, intr: Intrinsics, width: int, height: int,
-                  cam_to_world=None, color=(0.5, 0.5, 0.5), exposure: float = 1.0) -> Capture:
+def plane_capture(
+    point_world,
+    normal_world,
+    intr: Intrinsics,
+    width: int,
+    height: int,
+    *,
+    cam_to_world=None,
+    color=(0.5, 0.5, 0.5),
+    exposure: float = 1.0,
+) -> Capture:
     """A camera looking at an infinite real plane (every pixel must see it)."""
     cam_to_world = np.eye(4) if cam_to_world is None else np.asarray(cam_to_world, float)
     d_cam = pixel_directions(intr, width, height)

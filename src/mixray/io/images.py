@@ -59,8 +59,10 @@ def read_exr(path: str) -> dict[str, np.ndarray]:
     import OpenEXR
 
     with OpenEXR.File(path, separate_channels=True) as f:
-        return {k: np.array(v.pixels, dtype=np.uint32 if v.pixels.dtype == np.uint32 else np.float32)
-                for k, v in f.channels().items()}
+        return {
+            k: np.array(v.pixels, dtype=np.uint32 if v.pixels.dtype == np.uint32 else np.float32)
+            for k, v in f.channels().items()
+        }
 
 
 def write_png(path: str, linear_rgb: np.ndarray) -> None:

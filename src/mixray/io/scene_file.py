@@ -50,9 +50,15 @@ class Sequence:
     def capture(self, i: int) -> Capture:
         """Load and validate frame ``i`` of the selection."""
         f = self.frames[i]
-        capture = Capture(color=load_color(f.color_path), depth_m=load_depth(f.depth_path, self.depth_scale),
-                          intrinsics=self.intrinsics, cam_to_world=f.cam_to_world, exposure=self.exposure,
-                          color_path=f.color_path, depth_path=f.depth_path)
+        capture = Capture(
+            color=load_color(f.color_path),
+            depth_m=load_depth(f.depth_path, self.depth_scale),
+            intrinsics=self.intrinsics,
+            cam_to_world=f.cam_to_world,
+            exposure=self.exposure,
+            color_path=f.color_path,
+            depth_path=f.depth_path,
+        )
         capture.validate(f.depth_path)
         return capture
 
@@ -76,8 +82,11 @@ class _Fields:
             raise InputError(file, prefix, "must be a table")
         unknown = sorted(set(table) - SCHEMA[schema])
         if unknown:
-            raise InputError(file, f"{prefix}.{unknown[0]}" if prefix else unknown[0],
-                             f"unknown key; allowed here: {sorted(SCHEMA[schema])}")
+            raise InputError(
+                file,
+                f"{prefix}.{unknown[0]}" if prefix else unknown[0],
+                f"unknown key; allowed here: {sorted(SCHEMA[schema])}",
+            )
         self.file, self.prefix, self.table = file, prefix, table
 
     def name(self, key):
@@ -111,8 +120,11 @@ class _Fields:
                 raise self.error(key, "missing")
             return tuple(default)
         v = self.table[key]
-        if (not isinstance(v, list) or len(v) != length
-                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
+        if (
+            not isinstance(v, list)
+            or len(v) != length
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+        ):
             raise self.error(key, f"expected a list of {length} numbers, got {v!r}")
         if not all(math.isfinite(x) for x in v):
             raise self.error(key, f"values must be finite, got {v!r}")
@@ -145,8 +157,11 @@ def _capture(f: _Fields, base: str) -> Capture:
     capture = Capture(
         color=load_color(color_path),
         depth_m=load_depth(depth_path, f.number("depth_scale", 5000.0, positive=True)),
-        intrinsics=intrinsics, cam_to_world=pose, exposure=exposure,
-        color_path=color_path, depth_path=depth_path,
+        intrinsics=intrinsics,
+        cam_to_world=pose,
+        exposure=exposure,
+        color_path=color_path,
+        depth_path=depth_path,
     )
     capture.validate(f.file)
     return capture
@@ -162,7 +177,7 @@ def _sequence(f: _Fields, base: str) -> Sequence:
     folder = os.path.normpath(os.path.join(base, f.table["path"]))
     frames = load_sequence(folder, f.number("max_dt", 0.02, positive=True))
     camera_file = os.path.join(folder, "camera.txt")
-    intrinsics, depth_scale = (read_camera_file(camera_file) if os.path.isfile(camera_file) else (None, None))
+    intrinsics, depth_scale = read_camera_file(camera_file) if os.path.isfile(camera_file) else (None, None)
     value = f.table.get("intrinsics")
     if isinstance(value, str):
         if value not in TUM_INTRINSICS:
@@ -172,8 +187,10 @@ def _sequence(f: _Fields, base: str) -> Sequence:
         intrinsics = Intrinsics(*f.vector("intrinsics", 4))
         intrinsics.validate(f.file, f.name("intrinsics"))
     if intrinsics is None:
-        raise f.error("intrinsics", f"missing: give a preset {sorted(TUM_INTRINSICS)}, [fx, fy, cx, cy], "
-                      f"or put a camera.txt in {folder}")
+        raise f.error(
+            "intrinsics",
+            f"missing: give a preset {sorted(TUM_INTRINSICS)}, [fx, fy, cx, cy], or put a camera.txt in {folder}",
+        )
     depth_scale = f.number("depth_scale", depth_scale or 5000.0, positive=True)
     numbers = list(parse_frame_range(f.table.get("frames", ":"), len(frames), f.file, f.name("frames")))
     selected = [frames[i] for i in numbers]
@@ -185,8 +202,11 @@ def _sequence(f: _Fields, base: str) -> Sequence:
     fusion = f.table.get("fusion", True)
     if not isinstance(fusion, bool):
         raise f.error("fusion", f"expected true or false, got {fusion!r}")
-    settings = (FusionSettings(voxel_size_m=f.number("voxel_size", FusionSettings.voxel_size_m, positive=True))
-                if fusion else None)
+    settings = (
+        FusionSettings(voxel_size_m=f.number("voxel_size", FusionSettings.voxel_size_m, positive=True))
+        if fusion
+        else None
+    )
     return Sequence(folder, selected, numbers, intrinsics, depth_scale, _exposure(f), settings)
 
 
@@ -234,8 +254,9 @@ def _object(f: _Fields, base: str) -> VirtualObject:
     if not isinstance(label, str):
         raise f.error("name", f"expected a string, got {label!r}")
     mat = _material(_Fields(f.file, f"{f.prefix}.material", f.table.get("material", {}), "material"), base)
-    obj = VirtualObject(shape=mesh_shape(path, to_world, f.name("mesh")), material=mat, name=f.prefix,
-                        source=f.file, label=label)
+    obj = VirtualObject(
+        shape=mesh_shape(path, to_world, f.name("mesh")), material=mat, name=f.prefix, source=f.file, label=label
+    )
     load_shape(obj)  # empty / unreadable meshes fail now, before rendering
     return obj
 
@@ -286,14 +307,18 @@ def load_scene(path: str | os.PathLike) -> Scene:
         capture = _capture(_Fields(path, "capture", doc["capture"], "capture"), base)
     environment, objects = _environment_and_objects(path, doc, base)
     r = _Fields(path, "render", doc.get("render", {}), "render")
-    trace = TraceSettings(aa=r.number("aa", 4, integer=True, minimum=1),
-                          secondary=r.number("secondary", 4, integer=True, minimum=1),
-                          seed=r.number("seed", 0, integer=True, minimum=0))
+    trace = TraceSettings(
+        aa=r.number("aa", 4, integer=True, minimum=1),
+        secondary=r.number("secondary", 4, integer=True, minimum=1),
+        seed=r.number("seed", 0, integer=True, minimum=0),
+    )
     d = MarchSettings()
-    march = MarchSettings(t_start_m=r.number("ss_start", d.t_start_m, positive=True),
-                          growth=r.number("ss_growth", d.growth, positive=True),
-                          steps=r.number("ss_steps", d.steps, integer=True, minimum=1),
-                          thickness_m=r.number("ss_thickness", d.thickness_m, positive=True))
+    march = MarchSettings(
+        t_start_m=r.number("ss_start", d.t_start_m, positive=True),
+        growth=r.number("ss_growth", d.growth, positive=True),
+        steps=r.number("ss_steps", d.steps, integer=True, minimum=1),
+        thickness_m=r.number("ss_thickness", d.thickness_m, positive=True),
+    )
     if march.growth <= 1:
         raise r.error("ss_growth", f"must be > 1, got {march.growth}")
     return Scene(capture, environment, objects, trace, march, path, sequence)

@@ -43,74 +43,159 @@ class BufferSpec:
 _E = "env radiance units x sr (irradiance)"
 _L = "env radiance units (radiance)"
 REGISTRY = (
-    BufferSpec("E_dir_r", _E, "direct irradiance at real surfaces, real-only scene",
-               band="direct", slope="lambda_dir_max", kind="real"),
-    BufferSpec("E_dir_rv", _E, "direct irradiance at real surfaces, real + virtual scene",
-               band="direct", slope="lambda_dir_max", kind="real"),
-    BufferSpec("E_ind_r", _E, "one-bounce indirect irradiance at real surfaces, real-only scene",
-               band="indirect", slope="lambda_ind_max", kind="real"),
-    BufferSpec("E_ind_rv", _E, "one-bounce indirect irradiance at real surfaces, real + virtual scene",
-               band="indirect", slope="lambda_ind_max", kind="real"),
-    BufferSpec("E_dir_v", _E, "direct irradiance at virtual surfaces, real + virtual scene",
-               band="direct", slope="lambda_dir_max", kind="virtual"),
-    BufferSpec("E_ind_v", _E, "one-bounce indirect irradiance at virtual surfaces, real + virtual scene",
-               band="indirect", slope="lambda_ind_max", kind="virtual"),
+    BufferSpec(
+        "E_dir_r",
+        _E,
+        "direct irradiance at real surfaces, real-only scene",
+        band="direct",
+        slope="lambda_dir_max",
+        kind="real",
+    ),
+    BufferSpec(
+        "E_dir_rv",
+        _E,
+        "direct irradiance at real surfaces, real + virtual scene",
+        band="direct",
+        slope="lambda_dir_max",
+        kind="real",
+    ),
+    BufferSpec(
+        "E_ind_r",
+        _E,
+        "one-bounce indirect irradiance at real surfaces, real-only scene",
+        band="indirect",
+        slope="lambda_ind_max",
+        kind="real",
+    ),
+    BufferSpec(
+        "E_ind_rv",
+        _E,
+        "one-bounce indirect irradiance at real surfaces, real + virtual scene",
+        band="indirect",
+        slope="lambda_ind_max",
+        kind="real",
+    ),
+    BufferSpec(
+        "E_dir_v",
+        _E,
+        "direct irradiance at virtual surfaces, real + virtual scene",
+        band="direct",
+        slope="lambda_dir_max",
+        kind="virtual",
+    ),
+    BufferSpec(
+        "E_ind_v",
+        _E,
+        "one-bounce indirect irradiance at virtual surfaces, real + virtual scene",
+        band="indirect",
+        slope="lambda_ind_max",
+        kind="virtual",
+    ),
     BufferSpec("E_sun_r", _E, "E_dir_r's part from the map's sun (spectrum.detect_sun)", optional=True),
     BufferSpec("E_sun_rv", _E, "E_dir_rv's part from the map's sun", optional=True),
     BufferSpec("E_sun_v", _E, "E_dir_v's part from the map's sun", optional=True),
-    BufferSpec("L_glossy", _L, "Phong-lobe reflected radiance of glossy virtual surfaces",
-               band="glossy", slope="dist_dir_min", kind="virtual"),
-    BufferSpec("L_glossy_free", _L, "L_glossy's samples with nothing in the way and no bounce light "
-               "(environment alone): the filter's control variate for it",
-               band="glossy", slope="dist_dir_min", kind="virtual"),
-    BufferSpec("L_glossy_scene", _L, "L_glossy's part reflected from the surfaces its BRDF samples hit",
-               band="glossy", slope="dist_dir_min", kind="virtual"),
-    BufferSpec("L_glossy_expected", _L, "L_glossy_free's expectation, k_s n . V(r) per primary sample, "
-               "mean over the virtual ones"),
-    BufferSpec("M", "fraction", "fraction of primary samples that see a real surface (1 = real pixel): "
-               "the kinds the lighting samples hold", channels=1),
-    BufferSpec("real_fraction", "fraction", "fraction of all camera samples (primary and footprint samples) "
-               "that see a real surface: the composite's M where the filter fills each kind", channels=1),
-    BufferSpec("object_id", "index", "1 + index of the virtual object the pixel's primary samples see (the "
-               "highest where they see several); 0 where all see the real surface", channels=1, dtype="uint32"),
-    BufferSpec("k_V", "reflectance", "diffuse albedo of the virtual surface, mean over its primary and "
-               "footprint samples"),
+    BufferSpec(
+        "L_glossy",
+        _L,
+        "Phong-lobe reflected radiance of glossy virtual surfaces",
+        band="glossy",
+        slope="dist_dir_min",
+        kind="virtual",
+    ),
+    BufferSpec(
+        "L_glossy_free",
+        _L,
+        "L_glossy's samples with nothing in the way and no bounce light "
+        "(environment alone): the filter's control variate for it",
+        band="glossy",
+        slope="dist_dir_min",
+        kind="virtual",
+    ),
+    BufferSpec(
+        "L_glossy_scene",
+        _L,
+        "L_glossy's part reflected from the surfaces its BRDF samples hit",
+        band="glossy",
+        slope="dist_dir_min",
+        kind="virtual",
+    ),
+    BufferSpec(
+        "L_glossy_expected",
+        _L,
+        "L_glossy_free's expectation, k_s n . V(r) per primary sample, mean over the virtual ones",
+    ),
+    BufferSpec(
+        "M",
+        "fraction",
+        "fraction of primary samples that see a real surface (1 = real pixel): the kinds the lighting samples hold",
+        channels=1,
+    ),
+    BufferSpec(
+        "real_fraction",
+        "fraction",
+        "fraction of all camera samples (primary and footprint samples) "
+        "that see a real surface: the composite's M where the filter fills each kind",
+        channels=1,
+    ),
+    BufferSpec(
+        "object_id",
+        "index",
+        "1 + index of the virtual object the pixel's primary samples see (the "
+        "highest where they see several); 0 where all see the real surface",
+        channels=1,
+        dtype="uint32",
+    ),
+    BufferSpec(
+        "k_V", "reflectance", "diffuse albedo of the virtual surface, mean over its primary and footprint samples"
+    ),
     BufferSpec("position", "metres, world", "mean position of the visible surface"),
     BufferSpec("normal", "unit, world", "mean normal of the visible surface"),
-    BufferSpec("position_r", "metres, world", "mean position of the real surface over the real primary "
-               "samples (else the footprint samples'; 0 if none)"),
+    BufferSpec(
+        "position_r",
+        "metres, world",
+        "mean position of the real surface over the real primary samples (else the footprint samples'; 0 if none)",
+    ),
     BufferSpec("normal_r", "unit, world", "mean normal of the real surface, as position_r"),
-    BufferSpec("position_v", "metres, world", "mean position of the virtual surface over the virtual "
-               "primary samples (else the footprint samples'; 0 if none)"),
+    BufferSpec(
+        "position_v",
+        "metres, world",
+        "mean position of the virtual surface over the virtual "
+        "primary samples (else the footprint samples'; 0 if none)",
+    ),
     BufferSpec("normal_v", "unit, world", "mean normal of the virtual surface, as position_v"),
-    BufferSpec("phong_exponent", "exponent", "Phong exponent of glossy virtual surfaces (0 elsewhere), mean "
-               "over the virtual samples", channels=1),
-    BufferSpec("dist_dir_min", "metres", "minimum hit distance of direct (shadow) rays, real + virtual "
-               "occluders; inf = none", channels=1),
-    BufferSpec("dist_ind_min", "metres", "minimum hit distance of indirect rays, real + virtual surfaces; "
-               "inf = none", channels=1),
-    BufferSpec("dist_dir_r_min", "metres", "minimum hit distance of direct rays, real occluders; inf = none",
-               channels=1),
-    BufferSpec("dist_ind_r_min", "metres", "minimum hit distance of indirect rays, real surfaces; inf = none",
-               channels=1),
-    BufferSpec("lambda_dir_max", "1 / m", "max over direct rays of cos^2(theta) / hit distance, real + "
-               "virtual occluders", channels=1),
-    BufferSpec("lambda_dir_r_max", "1 / m", "max over direct rays of cos^2(theta) / hit distance, real "
-               "occluders", channels=1),
-    BufferSpec("lambda_ind_max", "1 / m", "max over indirect rays of cos^2(theta) / hit distance, real + "
-               "virtual", channels=1),
-    BufferSpec("lambda_ind_r_max", "1 / m", "max over indirect rays of cos^2(theta) / hit distance, real "
-               "surfaces", channels=1),
+    BufferSpec(
+        "phong_exponent",
+        "exponent",
+        "Phong exponent of glossy virtual surfaces (0 elsewhere), mean over the virtual samples",
+        channels=1,
+    ),
+    # Per ray kind (direct: shadow rays to the table sample; indirect: BRDF rays) and per
+    # occluder set, the nearest hit and the largest occluder slope over the pixel's rays.
+    *(
+        BufferSpec(f"dist_{ray}{suffix}_min", "metres", f"minimum hit distance of {what} rays, {hits}; inf = none", 1)
+        for ray, what in (("dir", "direct"), ("ind", "indirect"))
+        for suffix, hits in (("", "real + virtual surfaces"), ("_r", "real surfaces"))
+    ),
+    *(
+        BufferSpec(
+            f"lambda_{ray}{suffix}_max", "1 / m", f"max over {what} rays of cos^2(theta) / hit distance, {hits}", 1
+        )
+        for ray, what in (("dir", "direct"), ("ind", "indirect"))
+        for suffix, hits in (("", "real + virtual surfaces"), ("_r", "real surfaces"))
+    ),
 )
 SPECS = {spec.name: spec for spec in REGISTRY}
 # The buffers the composite reads for its irradiance (filtered or not).
 IRRADIANCE_BUFFERS = ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv", "E_dir_v", "E_ind_v", "L_glossy")
 
 Buffers = dataclasses.make_dataclass(
-    "Buffers", [(spec.name, object, dataclasses.field(default=None)) for spec in REGISTRY],
-    namespace={"__doc__": "Per-pixel buffers named as in REGISTRY (Dr.Jit arrays, one lane per pixel in "
-                          "row-major order, or H x W (x 3) NumPy copies); None where a scene has none.",
-               "as_dict": lambda self: {k: v for k, v in vars(self).items() if v is not None}},
+    "Buffers",
+    [(spec.name, object, dataclasses.field(default=None)) for spec in REGISTRY],
+    namespace={
+        "__doc__": "Per-pixel buffers named as in REGISTRY (Dr.Jit arrays, one lane per pixel in "
+        "row-major order, or H x W (x 3) NumPy copies); None where a scene has none.",
+        "as_dict": lambda self: {k: v for k, v in vars(self).items() if v is not None},
+    },
 )
 
 
@@ -160,10 +245,14 @@ def accumulate(prim, lanes, aa: int, secondary: int, footprint) -> Buffers:
         L_glossy_free=mean(no_glossy if lanes.glossy_free is None else lanes.glossy_free, n_virt),
         L_glossy_scene=mean(no_glossy if lanes.glossy_scene is None else lanes.glossy_scene, n_virt),
         M=n_real / per_pixel,
-        **{f"{k}_min": dr.block_reduce(dr.ReduceOp.Min, getattr(lanes, k), per_pixel)
-           for k in ("dist_dir", "dist_ind", "dist_dir_r", "dist_ind_r")},
-        **{f"{k}_max": dr.block_reduce(dr.ReduceOp.Max, getattr(lanes, k), per_pixel)
-           for k in ("lambda_dir", "lambda_ind", "lambda_dir_r", "lambda_ind_r")},
+        **{
+            f"{k}_min": dr.block_reduce(dr.ReduceOp.Min, getattr(lanes, k), per_pixel)
+            for k in ("dist_dir", "dist_ind", "dist_dir_r", "dist_ind_r")
+        },
+        **{
+            f"{k}_max": dr.block_reduce(dr.ReduceOp.Max, getattr(lanes, k), per_pixel)
+            for k in ("lambda_dir", "lambda_ind", "lambda_dir_r", "lambda_ind_r")
+        },
     )
     # Per primary sample quantities.
     pw_real = mi.Float(prim.is_real)
@@ -176,16 +265,19 @@ def accumulate(prim, lanes, aa: int, secondary: int, footprint) -> Buffers:
     out["real_fraction"] = (n_real_primary + n_real_more) / (aa + footprint.rays)
     out["object_id"] = dr.block_reduce(dr.ReduceOp.Max, prim.object_id, aa)
     out["k_V"] = (dr.block_sum(prim.k_d * pw_virt, aa) + footprint.k_d) / dr.maximum(n_virt_primary + n_virt_more, 1.0)
-    out["phong_exponent"] = (dr.block_sum(dr.select(prim.glossy, prim.exponent, 0.0) * pw_virt, aa)
-                             / dr.maximum(n_virt_primary, 1.0))
+    out["phong_exponent"] = dr.block_sum(dr.select(prim.glossy, prim.exponent, 0.0) * pw_virt, aa) / dr.maximum(
+        n_virt_primary, 1.0
+    )
     out["L_glossy_expected"] = dr.block_sum(prim.lobe_expected * pw_virt, aa) / dr.maximum(n_virt_primary, 1.0)
     out["position"] = dr.block_sum(prim.pos * ones, aa) / aa
     normal_sum = dr.block_sum(prim.n * ones, aa)
     out["normal"] = normal_sum / dr.maximum(dr.norm(normal_sum), 1e-12)
     # Each kind's surface apart (a silhouette pixel sees both), for the filter; from the
     # footprint samples where no primary sample saw that kind (the filter fills its values).
-    for suffix, weight, count, more_count in (("r", pw_real, n_real_primary, n_real_more),
-                                              ("v", pw_virt, n_virt_primary, n_virt_more)):
+    for suffix, weight, count, more_count in (
+        ("r", pw_real, n_real_primary, n_real_more),
+        ("v", pw_virt, n_virt_primary, n_virt_more),
+    ):
         mine = count > 0
         position = dr.select(mine, dr.block_sum(prim.pos * weight, aa), getattr(footprint, f"position_{suffix}"))
         out[f"position_{suffix}"] = position / dr.maximum(dr.select(mine, count, more_count), 1.0)

@@ -33,13 +33,19 @@ class Capture:
     def validate(self, file=None) -> None:
         """Check sizes, values and intrinsics; raise InputError naming file and field."""
         if self.color.ndim != 3 or self.color.shape[2] != 3:
-            raise InputError(self.color_path or file, "capture.color", f"expected an RGB image, got shape {self.color.shape}")
+            raise InputError(
+                self.color_path or file, "capture.color", f"expected an RGB image, got shape {self.color.shape}"
+            )
         if self.depth_m.ndim != 2:
-            raise InputError(self.depth_path or file, "capture.depth",
-                             f"expected a single-channel depth image, got shape {self.depth_m.shape}")
+            raise InputError(
+                self.depth_path or file,
+                "capture.depth",
+                f"expected a single-channel depth image, got shape {self.depth_m.shape}",
+            )
         if self.color.shape[:2] != self.depth_m.shape:
             raise InputError(
-                file, "capture.depth",
+                file,
+                "capture.depth",
                 f"color ({self.color_path}) is {self.color.shape[1]}x{self.color.shape[0]} but depth "
                 f"({self.depth_path}) is {self.depth_m.shape[1]}x{self.depth_m.shape[0]}: they must be registered, same size",
             )
@@ -51,7 +57,9 @@ class Capture:
             raise InputError(self.depth_path or file, "capture.depth", "depth has no valid (non-zero) pixel")
         self.intrinsics.validate(file)
         if self.exposure is not None and not (np.isfinite(self.exposure) and self.exposure > 0):
-            raise InputError(file, "capture.exposure", f"exposure must be a positive number or 'auto', got {self.exposure}")
+            raise InputError(
+                file, "capture.exposure", f"exposure must be a positive number or 'auto', got {self.exposure}"
+            )
         if self.cam_to_world.shape != (4, 4) or not np.all(np.isfinite(self.cam_to_world)):
             raise InputError(file, "capture.pose", "pose must be finite")
 

@@ -1,11 +1,11 @@
-"""Composite stage: differential rendering (SPEC.md, "Compositing").
+"""Composite stage: differential rendering (Debevec 1998) of the virtual objects into the capture.
 
 Units: ``L_cam`` and all outputs are camera units (linear pixel values); irradiance buffers
 are environment units; ``exposure`` converts environment radiance to camera units.
 
 * Real surfaces: L_cam + (k_R / pi)(E_rv - E_r) with the real albedo k_R = pi L_cam / E_r
   estimated from the image, i.e. L_cam * E_rv / E_r. The albedo estimate is guarded:
-  k_R = pi L_cam / max(E_r, E_floor), E_floor = 5 % of the mean real irradiance, so the
+  k_R = pi L_cam / max(E_r, E_floor), E_floor = GUARD_FRACTION of the mean real irradiance, so the
   matte is 1 + (E_rv - E_r) / max(E_r, E_floor): the ratio wherever the real-only
   irradiance is above the floor, and bounded where it is not (a silhouette pixel's one or
   two real samples, all shadowed, would otherwise divide by ~0).
@@ -66,7 +66,7 @@ def estimate_exposure(l_cam: np.ndarray, normal_world: np.ndarray, table, stride
     for the pixel's normal estimated from the whole 4096-sample table.
     """
     n = normal_world[::stride, ::stride].reshape(-1, 3)
-    lum_cam = (l_cam[::stride, ::stride].reshape(-1, 3) @ LUMINANCE)
+    lum_cam = l_cam[::stride, ::stride].reshape(-1, 3) @ LUMINANCE
     dirs, radiance, pdf = table.to_numpy()
     weight = (radiance @ LUMINANCE) / pdf
     e_n = np.maximum(n @ dirs.T, 0.0) @ weight / table.size

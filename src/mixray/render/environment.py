@@ -82,7 +82,9 @@ def validate_radiance(radiance: np.ndarray, path=None, fld="envmap.path") -> Non
     bad = ~np.isfinite(radiance)
     if bad.any():
         r, c, _ = np.argwhere(bad)[0]
-        raise InputError(path, fld, f"radiance has {int(bad.any(axis=2).sum())} NaN/Inf texels (first at row {r}, column {c})")
+        raise InputError(
+            path, fld, f"radiance has {int(bad.any(axis=2).sum())} NaN/Inf texels (first at row {r}, column {c})"
+        )
     if radiance.min() < 0:
         raise InputError(path, fld, f"radiance has negative values (min {radiance.min():g})")
     if float(radiance.max()) <= 0:
@@ -108,7 +110,9 @@ def load_environment(path: str, rotation=(0, 0, 0), scale: float = 1.0) -> Envir
     if not os.path.isfile(path):
         raise InputError(path, "envmap.path", "file not found")
     try:
-        radiance = np.array(mi.Bitmap(path).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32, srgb_gamma=False))
+        radiance = np.array(
+            mi.Bitmap(path).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32, srgb_gamma=False)
+        )
     except Exception as exc:
         raise InputError(path, "envmap.path", f"cannot read HDR image: {exc}") from exc
     return make_environment(radiance, rotation, scale, path)
@@ -166,8 +170,9 @@ class EnvSampler:
         picks the texel by its CDF, ``rng`` the rest."""
         return self.sample(rng.next_float32() if u is None else u, rng.next_float32(), rng.next_float32())
 
-    def table(self, size: int = TABLE_SIZE, seed: int = 0, sun_luminance: float | None = None,
-              strata: int = 16) -> "EnvTable":
+    def table(
+        self, size: int = TABLE_SIZE, seed: int = 0, sun_luminance: float | None = None, strata: int = 16
+    ) -> EnvTable:
         """Precompute ``size`` importance samples (stratified in the texel CDF).
 
         With ``sun_luminance``, the sun's texels (``sun_texels``) take the first
@@ -185,8 +190,11 @@ class EnvSampler:
         n_sun = size * min(max(round(p_sun * strata), 1), strata - 1) // strata
         entries = []
         for part, (mask, count) in enumerate(((sun, n_sun), (~sun, size - n_sun))):
-            d, radiance, pdf = self._stratified(count, mi.PCG32(count, initstate=seed, initseq=part),
-                                                mi.DiscreteDistribution(mi.Float(self.weight * mask)))
+            d, radiance, pdf = self._stratified(
+                count,
+                mi.PCG32(count, initstate=seed, initseq=part),
+                mi.DiscreteDistribution(mi.Float(self.weight * mask)),
+            )
             entries.append((d, radiance, pdf * (count / size)))  # the mixture's pdf
         d, radiance, pdf = (_concat(a, b) for a, b in zip(*entries))
         dr.eval(d, radiance, pdf)
@@ -216,7 +224,9 @@ class EnvSampler:
         """(radiance (env units), pdf per steradian of ``sample``) along world directions."""
         index, sin_theta = self._texel(d_world)
         pmf = self.distribution.eval_pmf_normalized(index)
-        return dr.gather(mi.Color3f, self.texels, index), pmf * (self.width * self.height) / (2.0 * np.pi * np.pi * sin_theta)
+        return dr.gather(mi.Color3f, self.texels, index), pmf * (self.width * self.height) / (
+            2.0 * np.pi * np.pi * sin_theta
+        )
 
 
 def _concat(a, b):
@@ -232,7 +242,7 @@ class EnvTable:
     radiance: object  # mi.Color3f, env units
     pdf: object  # mi.Float, 1/sr
     size: int
-    density: "EnvSampler"  # the continuous density the entries were drawn from
+    density: EnvSampler  # the continuous density the entries were drawn from
     texel_scale: object = None  # mi.Float per texel: the entries' density over ``density``'s (split tables)
 
     def lookup(self, d_world):
@@ -244,6 +254,7 @@ class EnvTable:
 
     def to_numpy(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(directions N x 3, radiance N x 3, pdf N) as NumPy arrays."""
+
         def cols(v):
             return np.stack([np.asarray(v[i], np.float64) for i in range(3)], -1)
 

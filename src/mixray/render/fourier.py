@@ -100,8 +100,14 @@ def step_power(b: np.ndarray) -> np.ndarray:
     return np.where(b == 0, 0.25, 1.0 / (np.pi * np.maximum(np.abs(b), 1)) ** 2)
 
 
-def spectral_band(kappa_env: float, kappa_lobe: float, lam: float, env_power: np.ndarray,
-                  lobe: np.ndarray | None = None, fraction: float = ESTIMATE_FRACTION) -> float:
+def spectral_band(
+    kappa_env: float,
+    kappa_lobe: float,
+    lam: float,
+    env_power: np.ndarray,
+    lobe: np.ndarray | None = None,
+    fraction: float = ESTIMATE_FRACTION,
+) -> float:
     """Our estimate of the band of E (rad per unit length): eq. 4 with amplitudes.
 
     ``env_power``: |c_k|^2, k = 0..K, of the environment (unit DC); ``lobe``: the lobe's

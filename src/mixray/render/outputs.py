@@ -32,7 +32,9 @@ def write_frame(frame, out_dir: str, report: dict) -> list[str]:
         write_png(os.path.join(stage, "composite.png"), frame.composite)
         write_exr(os.path.join(stage, "composite.exr"), {"": frame.composite})
         write_exr(os.path.join(stage, "buffers.exr"), frame.buffers.as_dict())
-        write_exr(os.path.join(stage, "layers.exr"), {"virtual": frame.layers.virtual_rgba, "matte": frame.layers.matte})
+        write_exr(
+            os.path.join(stage, "layers.exr"), {"virtual": frame.layers.virtual_rgba, "matte": frame.layers.matte}
+        )
         report = {**report, "buffers": buffer_docs(), "files": names}
         with open(os.path.join(stage, "report.json"), "w") as fh:
             json.dump(report, fh, indent=2, default=float)

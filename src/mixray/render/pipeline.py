@@ -50,8 +50,9 @@ class Renderer:
             # A sun gets its own strata of the table and its own buffers (E_sun_*), left
             # unfiltered; not with fresh samples, whose count of sun samples per pixel varies.
             self.sun_luminance = detect_sun(scene.environment.radiance) if env_source == "table" else None
-            self.table = self.sampler.table(seed=scene.trace.seed, sun_luminance=self.sun_luminance,
-                                            strata=scene.trace.aa * scene.trace.secondary)
+            self.table = self.sampler.table(
+                seed=scene.trace.seed, sun_luminance=self.sun_luminance, strata=scene.trace.aa * scene.trace.secondary
+            )
             self.env = self.table if env_source == "table" else self.sampler
         with stage_timer(self.setup_timings, "environment_band"):
             radiance = scene.environment.radiance
@@ -60,10 +61,19 @@ class Renderer:
             direct_light = filtered_direct_light(radiance, power, self.table, self.sun_luminance)
             # Per Phong exponent of the scene: the lobe's unoccluded expectation from its
             # first moment (the filter's demodulator for L_glossy).
-            self.glossy_maps = {n: GlossyMap(scene.environment, n)
-                                for n in {o.material.exponent for o in scene.objects if o.material.glossy}}
-        self.filter = AxisAlignedFilter(self.realmap.shape_hw, scene.capture.intrinsics, scene.capture.cam_to_world[:3, 3],
-                                        direct_light, self.env_band, tuple(self.glossy_maps), FilterSettings())
+            self.glossy_maps = {
+                n: GlossyMap(scene.environment, n)
+                for n in {o.material.exponent for o in scene.objects if o.material.glossy}
+            }
+        self.filter = AxisAlignedFilter(
+            self.realmap.shape_hw,
+            scene.capture.intrinsics,
+            scene.capture.cam_to_world[:3, 3],
+            direct_light,
+            self.env_band,
+            tuple(self.glossy_maps),
+            FilterSettings(),
+        )
         with stage_timer(self.setup_timings, "virtual_scene"):
             self.virtual = VirtualScene(scene.objects)
         with stage_timer(self.setup_timings, "exposure"):
@@ -71,26 +81,36 @@ class Renderer:
             if self.exposure is None:
                 self.exposure = estimate_exposure(scene.capture.color, self.normal_world(), self.table)
             self.cam_radiance = self.realmap.radiance_env_units(self.exposure)
-        self.trace_scene = TraceScene(self.realmap, self.virtual, self.env, self.cam_radiance, self.glossy_maps,
-                                      self.sun_luminance)
+        self.trace_scene = TraceScene(
+            self.realmap, self.virtual, self.env, self.cam_radiance, self.glossy_maps, self.sun_luminance
+        )
 
     def normal_world(self) -> np.ndarray:
         """The real surface's unit normals in the world frame (H x W x 3)."""
         n = self.realmap.normal_cam @ self.scene.capture.cam_to_world[:3, :3].T
         return n.astype(np.float32)
 
-    def trace_settings(self, seed: int | None = None, aa: int | None = None, secondary: int | None = None) -> TraceSettings:
+    def trace_settings(
+        self, seed: int | None = None, aa: int | None = None, secondary: int | None = None
+    ) -> TraceSettings:
         """The scene's tracer settings with any of seed / aa / secondary overridden."""
-        return replace(self.scene.trace, **{k: v for k, v in dict(seed=seed, aa=aa, secondary=secondary).items()
-                                            if v is not None})
+        return replace(
+            self.scene.trace, **{k: v for k, v in dict(seed=seed, aa=aa, secondary=secondary).items() if v is not None}
+        )
 
     def trace(self, settings: TraceSettings, profile: dict | None = None) -> Buffers:
         """The two-mode tracer's per-pixel buffers, as Dr.Jit arrays (what ``render`` hands
         the filter stage)."""
         return tracer.trace(self.trace_scene, settings, profile)
 
-    def render(self, seed: int | None = None, filtered: bool = True, aa: int | None = None,
-               secondary: int | None = None, profile: dict | None = None) -> Frame:
+    def render(
+        self,
+        seed: int | None = None,
+        filtered: bool = True,
+        aa: int | None = None,
+        secondary: int | None = None,
+        profile: dict | None = None,
+    ) -> Frame:
         """One frame; ``profile``: where given, the tracer's and the filter's sections' wall
         times (s) are added to it (``bench --profile``)."""
         settings = self.trace_settings(seed, aa, secondary)
@@ -107,14 +127,25 @@ class Renderer:
         with stage_timer(timings, "composite"):
             image, layers = composite(fbuf, self.scene.capture.color, self.exposure)
         return Frame(
-            composite=image, buffers=buffers, filtered=fbuf, layers=layers, filter_aovs=aovs,
-            exposure=float(self.exposure), timings_s={**self.setup_timings, **timings},
-            settings={"aa": settings.aa, "secondary": settings.secondary, "seed": settings.seed,
-                      "filtered": filtered, "exposure": float(self.exposure),
-                      "exposure_source": "auto" if self.scene.capture.exposure is None else "scene",
-                      "environment_band": self.env_band, "sun_luminance": self.sun_luminance,
-                      "filter": vars(self.filter.settings),
-                      "march": vars(self.scene.march)},
+            composite=image,
+            buffers=buffers,
+            filtered=fbuf,
+            layers=layers,
+            filter_aovs=aovs,
+            exposure=float(self.exposure),
+            timings_s={**self.setup_timings, **timings},
+            settings={
+                "aa": settings.aa,
+                "secondary": settings.secondary,
+                "seed": settings.seed,
+                "filtered": filtered,
+                "exposure": float(self.exposure),
+                "exposure_source": "auto" if self.scene.capture.exposure is None else "scene",
+                "environment_band": self.env_band,
+                "sun_luminance": self.sun_luminance,
+                "filter": vars(self.filter.settings),
+                "march": vars(self.scene.march),
+            },
         )
 
 

@@ -46,7 +46,9 @@ def fill_holes(depth_m: np.ndarray) -> np.ndarray:
     return depth_m[tuple(idx)].astype(np.float32)
 
 
-def bilateral_depth(depth_m: np.ndarray, radius: int = BILATERAL_RADIUS_PX, sigma_px: float = BILATERAL_SIGMA_PX) -> np.ndarray:
+def bilateral_depth(
+    depth_m: np.ndarray, radius: int = BILATERAL_RADIUS_PX, sigma_px: float = BILATERAL_SIGMA_PX
+) -> np.ndarray:
     """Edge-preserving smoothing of a hole-free depth map (vectorised over window offsets)."""
     pad = np.pad(depth_m, radius, mode="edge")
     h, w = depth_m.shape
@@ -55,7 +57,7 @@ def bilateral_depth(depth_m: np.ndarray, radius: int = BILATERAL_RADIUS_PX, sigm
     den = np.zeros_like(depth_m)
     for dy in range(-radius, radius + 1):
         for dx in range(-radius, radius + 1):
-            nb = pad[radius + dy: radius + dy + h, radius + dx: radius + dx + w]
+            nb = pad[radius + dy : radius + dy + h, radius + dx : radius + dx + w]
             wgt = np.exp(-(dx * dx + dy * dy) / (2 * sigma_px**2) - (nb - depth_m) ** 2 * inv_two_var_r)
             num += wgt * nb
             den += wgt
@@ -68,6 +70,7 @@ def pixel_depth_slack(depth_m: np.ndarray) -> np.ndarray:
     Half the depth change to the neighbours on each axis, taking the smaller of the two
     one-sided differences so that a depth edge (where one side jumps) adds nothing.
     """
+
     def smaller_one_sided(axis):
         step = np.abs(np.diff(depth_m, axis=axis))
         inf = np.full_like(np.take(step, [0], axis=axis), np.inf)
@@ -99,7 +102,7 @@ def normals_from_points(points: np.ndarray, baseline: int = NORMAL_BASELINE_PX) 
         fwd = np.take(padded, np.arange(2 * baseline, n + 2 * baseline), axis=axis) - points
         bwd = points - np.take(padded, np.arange(0, n), axis=axis)
         zf, zb = np.abs(fwd[..., 2]), np.abs(bwd[..., 2])
-        central = (fwd + bwd)
+        central = fwd + bwd
         use_central = (zf <= 2 * zb + 1e-4) & (zb <= 2 * zf + 1e-4)
         one_sided = np.where((zf <= zb)[..., None], fwd, bwd)
         t = np.where(use_central[..., None], central, one_sided)
@@ -160,9 +163,13 @@ class RealWorldMap:
         self.z = mi.Float(self.depth_filled_m.ravel())
         self.z_far = mi.Float((self.depth_filled_m + pixel_depth_slack(self.depth_filled_m)).ravel())
         n = self.normal_cam.reshape(-1, 3)
-        self.normal_world = rotate(self.cam_to_world, mi.Vector3f(mi.Float(n[:, 0]), mi.Float(n[:, 1]), mi.Float(n[:, 2])))
+        self.normal_world = rotate(
+            self.cam_to_world, mi.Vector3f(mi.Float(n[:, 0]), mi.Float(n[:, 1]), mi.Float(n[:, 2]))
+        )
         p = backproject(self.depth_filled_m, self.intr).reshape(-1, 3)
-        self.position_world = transform_point(self.cam_to_world, mi.Point3f(mi.Float(p[:, 0]), mi.Float(p[:, 1]), mi.Float(p[:, 2])))
+        self.position_world = transform_point(
+            self.cam_to_world, mi.Point3f(mi.Float(p[:, 0]), mi.Float(p[:, 1]), mi.Float(p[:, 2]))
+        )
         dr.eval(self.z, self.z_far, self.normal_world, self.position_world)
 
     def radiance_env_units(self, exposure: float):

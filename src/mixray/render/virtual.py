@@ -77,7 +77,11 @@ def load_shape(obj: VirtualObject):
     """Instantiate one object's shape with its BSDF; empty or unreadable meshes are errors."""
     where = obj.shape.get("filename", obj.source)
     if obj.material.type not in MATERIAL_TYPES:
-        raise InputError(obj.source, f"{obj.name}.material.type", f"unknown material type {obj.material.type!r}: use one of {list(MATERIAL_TYPES)}")
+        raise InputError(
+            obj.source,
+            f"{obj.name}.material.type",
+            f"unknown material type {obj.material.type!r}: use one of {list(MATERIAL_TYPES)}",
+        )
     if obj.material.texture and not os.path.isfile(obj.material.texture):
         raise InputError(obj.material.texture, f"{obj.name}.material.texture", "file not found")
     try:
@@ -132,7 +136,7 @@ class VirtualScene:
             u, v = intr.project(cam[:, 0], cam[:, 1], cam[:, 2])
             c0, c1 = int(np.floor(u.min())) - 1, int(np.ceil(u.max())) + 1  # pixel centres are integers
             r0, r1 = int(np.floor(v.min())) - 1, int(np.ceil(v.max())) + 1
-            mask[max(r0, 0):max(min(r1 + 1, h), 0), max(c0, 0):max(min(c1 + 1, w), 0)] = True
+            mask[max(r0, 0) : max(min(r1 + 1, h), 0), max(c0, 0) : max(min(c1 + 1, w), 0)] = True
         return mask
 
     def intersect(self, ray, active):

@@ -85,19 +85,32 @@ def render_frame(scene_path: str, number: int, surface, exposure: float, out_dir
         with atomic_outputs(os.path.join(out_dir, FRAMES_DIR)) as stage:  # moved in name order: .exr, then .png
             write_exr(os.path.join(stage, name + ".exr"), {"": frame.composite})
             write_png(os.path.join(stage, name + ".png"), frame.composite)
-        return {"number": number, "status": "done", "error": None, "time_s": time.perf_counter() - t0,
-                "timings_s": frame.timings_s}
+        return {
+            "number": number,
+            "status": "done",
+            "error": None,
+            "time_s": time.perf_counter() - t0,
+            "timings_s": frame.timings_s,
+        }
     except Exception as exc:  # reported per frame; the sequence goes on
-        return {"number": number, "status": "failed", "error": f"{type(exc).__name__}: {exc}",
-                "time_s": time.perf_counter() - t0}
+        return {
+            "number": number,
+            "status": "failed",
+            "error": f"{type(exc).__name__}: {exc}",
+            "time_s": time.perf_counter() - t0,
+        }
 
 
 def write_video(png_paths: list[str], path: str, fps: float) -> None:
     """H.264 mp4 of the PNGs in order, written under a temporary name, then renamed."""
     import imageio.v2 as imageio
 
-    with atomic_file(path) as tmp, imageio.get_writer(tmp, fps=fps, codec="libx264", quality=8, macro_block_size=16,
-                                                      ffmpeg_log_level="error") as writer:
+    with (
+        atomic_file(path) as tmp,
+        imageio.get_writer(
+            tmp, fps=fps, codec="libx264", quality=8, macro_block_size=16, ffmpeg_log_level="error"
+        ) as writer,
+    ):
         for p in png_paths:
             writer.append_data(imageio.imread(p))
 
@@ -123,9 +136,17 @@ def _ray_runner(address: str | None, workers: int):
     return submit, wait
 
 
-def render_sequence(scene_path: str, out_dir: str, frames: str | None = None, workers: int = 2,
-                    ray_address: str | None = None, device: str = "cpu", fps: float = 15.0,
-                    progress: bool = True) -> dict:
+def render_sequence(
+    scene_path: str,
+    out_dir: str,
+    frames: str | None = None,
+    *,
+    workers: int = 2,
+    ray_address: str | None = None,
+    device: str = "cpu",
+    fps: float = 15.0,
+    progress: bool = True,
+) -> dict:
     """Render the selected frames (``"A:B"`` over the scene's own selection; None: all), with
     ``workers`` local Ray workers, an existing cluster at ``ray_address``, or in this
     process when ``workers == 0``. Returns (and writes) the sequence report."""
@@ -144,15 +165,22 @@ def render_sequence(scene_path: str, out_dir: str, frames: str | None = None, wo
 
     t_start = time.perf_counter()
     fused, failures = fuse(scene) if todo else (None, {})
-    results = {n: {"number": n, "status": "failed", "error": e, "time_s": 0.0} for n, e in failures.items() if n in todo}
+    results = {
+        n: {"number": n, "status": "failed", "error": e, "time_s": 0.0} for n, e in failures.items() if n in todo
+    }
     todo = [n for n in todo if n not in results]
     exposure = sequence_exposure(scene, fused) if todo else None
     t_setup = time.perf_counter() - t_start
 
     submit, wait = _ray_runner(ray_address, workers) if workers > 0 and todo else (None, None)
     stats: dict[int, dict] = {}
-    bar = tqdm(total=len(chosen), initial=len(chosen) - len(todo) - len(results), desc="frames", unit="frame",
-               disable=not progress or None)
+    bar = tqdm(
+        total=len(chosen),
+        initial=len(chosen) - len(todo) - len(results),
+        desc="frames",
+        unit="frame",
+        disable=not progress or None,
+    )
     bar.update(len(results))
     pending = []
     for n in todo:
@@ -190,10 +218,16 @@ def render_sequence(scene_path: str, out_dir: str, frames: str | None = None, wo
         write_video(done_pngs, video, fps)
     rendered = [r["time_s"] for r in results.values() if r["status"] == "done"]
     report = {
-        "scene": os.path.abspath(scene_path), "frames": chosen, "device": device,
-        "runner": "in-process" if workers == 0 else (f"ray {ray_address}" if ray_address else f"ray local, {workers} workers"),
-        "exposure": exposure, "fusion": None if seq.fusion is None else vars(seq.fusion),
-        "setup_s": t_setup, "wall_s": time.perf_counter() - t_start,
+        "scene": os.path.abspath(scene_path),
+        "frames": chosen,
+        "device": device,
+        "runner": "in-process"
+        if workers == 0
+        else (f"ray {ray_address}" if ray_address else f"ray local, {workers} workers"),
+        "exposure": exposure,
+        "fusion": None if seq.fusion is None else vars(seq.fusion),
+        "setup_s": t_setup,
+        "wall_s": time.perf_counter() - t_start,
         "frame_s_median": float(np.median(rendered)) if rendered else None,
         "failed": [n for n in chosen if results[n]["status"] == "failed"],
         "video": video if done_pngs else None,

@@ -64,9 +64,14 @@ class FusedMap:
         o3d, o3c = _o3d()
         self.settings = s = settings or FusionSettings()
         self.grid = o3d.t.geometry.VoxelBlockGrid(
-            attr_names=("tsdf", "weight"), attr_dtypes=(o3c.float32, o3c.float32), attr_channels=((1), (1)),
-            voxel_size=s.voxel_size_m, block_resolution=s.block_resolution, block_count=s.block_count,
-            device=o3c.Device("CPU:0"))
+            attr_names=("tsdf", "weight"),
+            attr_dtypes=(o3c.float32, o3c.float32),
+            attr_channels=((1), (1)),
+            voxel_size=s.voxel_size_m,
+            block_resolution=s.block_resolution,
+            block_count=s.block_count,
+            device=o3c.Device("CPU:0"),
+        )
         self.frames = 0
         self._scene = None  # Mitsuba scene of the extracted surface, built on first ray-cast
         self.last = None
@@ -123,8 +128,10 @@ class FusedMap:
         fused_depth, fused_normal = self.raycast(capture)
         single = single_frame_surface(capture.depth_m, capture.intrinsics)
         hit = fused_depth > 0
-        surface = Surface(np.where(hit, fused_depth, single.depth_m).astype(np.float32),
-                          np.where(hit[..., None], fused_normal, single.normal_cam).astype(np.float32))
+        surface = Surface(
+            np.where(hit, fused_depth, single.depth_m).astype(np.float32),
+            np.where(hit[..., None], fused_normal, single.normal_cam).astype(np.float32),
+        )
         stats = fusion_stats(capture.depth_m, hit, single, surface)
         self.last = (capture, single, surface, hit, stats)  # for plot_fusion
         return surface, stats
@@ -157,8 +164,9 @@ def fusion_stats(raw_depth_m: np.ndarray, fused_hit: np.ndarray, single: Surface
     }
 
 
-def plot_fusion(capture: Capture, single: Surface, fused: Surface, fused_hit: np.ndarray, stats: dict,
-                path: str) -> None:
+def plot_fusion(
+    capture: Capture, single: Surface, fused: Surface, fused_hit: np.ndarray, stats: dict, path: str
+) -> None:
     """PNG: the raw depth's holes, the single-frame and the fused normals (camera frame,
     RGB = 0.5 + 0.5 n) and where the fused surface is used; ``stats`` from fusion_stats."""
     import matplotlib
@@ -167,11 +175,21 @@ def plot_fusion(capture: Capture, single: Surface, fused: Surface, fused_hit: np
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 4, figsize=(20, 4.2))
-    panels = [(capture.depth_m <= 0, f"raw depth holes ({stats['raw_hole_fraction']:.1%})", "gray"),
-              (0.5 + 0.5 * single.normal_cam, f"single-frame normals (noise {stats['normal_noise_deg_single_frame']:.1f} deg)", None),
-              (0.5 + 0.5 * fused.normal_cam, f"fused normals (noise {stats['normal_noise_deg_fused']:.1f} deg)", None),
-              (fused_hit, f"fused surface used ({1 - stats['fused_miss_fraction']:.1%}; "
-               f"{stats['raw_holes_filled_by_fusion']:.0%} of holes)", "gray")]
+    panels = [
+        (capture.depth_m <= 0, f"raw depth holes ({stats['raw_hole_fraction']:.1%})", "gray"),
+        (
+            0.5 + 0.5 * single.normal_cam,
+            f"single-frame normals (noise {stats['normal_noise_deg_single_frame']:.1f} deg)",
+            None,
+        ),
+        (0.5 + 0.5 * fused.normal_cam, f"fused normals (noise {stats['normal_noise_deg_fused']:.1f} deg)", None),
+        (
+            fused_hit,
+            f"fused surface used ({1 - stats['fused_miss_fraction']:.1%}; "
+            f"{stats['raw_holes_filled_by_fusion']:.0%} of holes)",
+            "gray",
+        ),
+    ]
     for a, (img, title, cmap) in zip(ax, panels):
         a.imshow(np.clip(img, 0, 1) if cmap is None else img, cmap=cmap)
         a.set_title(title)

@@ -91,8 +91,12 @@ def associate(first: list[float], second: list[float], max_difference: float = 0
 def read_associations(path: str) -> list[SequenceFrame]:
     """A ready associations file: ``rgb_ts rgb_file depth_ts depth_file`` per line."""
     folder = os.path.dirname(path)
-    return [SequenceFrame(_stamp(path, n, f[0]), os.path.join(folder, f[1]), os.path.join(folder, f[3]),
-                          _stamp(path, n, f[2])) for n, f in _rows(path, 4)]
+    return [
+        SequenceFrame(
+            _stamp(path, n, f[0]), os.path.join(folder, f[1]), os.path.join(folder, f[3]), _stamp(path, n, f[2])
+        )
+        for n, f in _rows(path, 4)
+    ]
 
 
 @dataclass
@@ -112,13 +116,16 @@ class Trajectory:
             if i == 0 and np.isclose(t, self.times[0]):
                 i = 1
             else:
-                raise InputError(self.path, "timestamp", f"{t:.6f} s lies outside the trajectory "
-                                 f"({self.times[0]:.6f} .. {self.times[-1]:.6f} s)")
+                raise InputError(
+                    self.path,
+                    "timestamp",
+                    f"{t:.6f} s lies outside the trajectory ({self.times[0]:.6f} .. {self.times[-1]:.6f} s)",
+                )
         t0, t1 = self.times[i - 1], self.times[i]
         if min(t - t0, t1 - t) > max_gap:
             raise InputError(self.path, "timestamp", f"no pose within {max_gap} s of {t:.6f} s")
         w = (t - t0) / (t1 - t0)
-        rot = Slerp([t0, t1], Rotation.from_quat(self.quaternions[i - 1:i + 1]))([t])[0]
+        rot = Slerp([t0, t1], Rotation.from_quat(self.quaternions[i - 1 : i + 1]))([t])[0]
         m = np.eye(4)
         m[:3, :3] = rot.as_matrix()
         m[:3, 3] = (1 - w) * self.translations[i - 1] + w * self.translations[i]
@@ -152,11 +159,14 @@ def load_tum_sequence(folder: str, max_difference: float = 0.02) -> list[Sequenc
     else:
         rgb = read_file_list(os.path.join(folder, "rgb.txt"))
         depth = read_file_list(os.path.join(folder, "depth.txt"))
-        frames = [SequenceFrame(rgb[i][0], rgb[i][1], depth[j][1], depth[j][0])
-                  for i, j in associate([r[0] for r in rgb], [d[0] for d in depth], max_difference)]
+        frames = [
+            SequenceFrame(rgb[i][0], rgb[i][1], depth[j][1], depth[j][0])
+            for i, j in associate([r[0] for r in rgb], [d[0] for d in depth], max_difference)
+        ]
         if not frames:
-            raise InputError(os.path.join(folder, "depth.txt"), None,
-                             f"no depth frame within {max_difference} s of any colour frame")
+            raise InputError(
+                os.path.join(folder, "depth.txt"), None, f"no depth frame within {max_difference} s of any colour frame"
+            )
     gt = os.path.join(folder, "groundtruth.txt")
     if os.path.isfile(gt):
         trajectory = read_trajectory(gt)
@@ -203,8 +213,11 @@ def load_folder_sequence(folder: str) -> list[SequenceFrame]:
     if not lists["color"]:
         raise InputError(os.path.join(folder, "color"), None, "no images")
     if len(lists["color"]) != len(lists["depth"]):
-        raise InputError(os.path.join(folder, "depth"), None,
-                         f"{len(lists['depth'])} depth images for {len(lists['color'])} colour images")
+        raise InputError(
+            os.path.join(folder, "depth"),
+            None,
+            f"{len(lists['depth'])} depth images for {len(lists['color'])} colour images",
+        )
     frames = [SequenceFrame(float(i), c, d, float(i)) for i, (c, d) in enumerate(zip(lists["color"], lists["depth"]))]
     poses = os.path.join(folder, "poses.txt")
     if os.path.isfile(poses):

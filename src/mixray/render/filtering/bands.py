@@ -3,7 +3,8 @@ along the surface, from the flatland analysis (docs/fourier.md):
 
 * kappa: the curvature of the visible surface from the normal buffer (rad / m);
 * lambda: the pixel's occluder slope, max over its rays that hit of cos^2(theta) / z, 5 x 5
-  means (1 / z_min for the glossy buffer); 0 = unoccluded;
+  means (1 / z_min for the glossy buffer), from all occluders for every buffer (a real
+  pair's shared kernel takes the higher of its bands, the all-occluder one); 0 = unoccluded;
 * direct: ``DirectBand``, eq. 4 with amplitudes and the map's spherical-harmonic power
   standing for Le, tabulated once per map; unoccluded, |kappa| times the cosine-filtered
   map's band;
@@ -55,8 +56,9 @@ class DirectBand:
         self.be = power_band(p)
         env = np.concatenate([[1.0], p[1:] / (2 * max(p[0], 1e-30))])
         self.share = np.linspace(0.0, 1.0, self.SHARES)
-        self.table = np.array([max(spectral_band(s * (1 - t), s * (1 - t), t, env) for s in (1.0, -1.0))
-                               for t in self.share], np.float32)
+        self.table = np.array(
+            [max(spectral_band(s * (1 - t), s * (1 - t), t, env) for s in (1.0, -1.0)) for t in self.share], np.float32
+        )
         cos_p = cosine_power()
         n = min(env.size, cos_p.size)
         self.unoccluded = band_limit(np.arange(n), env[:n] * cos_p[:n])
@@ -96,8 +98,12 @@ def curvature(grid: PixelGrid, position, normal, kind_real, stride: int = CURVAT
     """
     if stride > 1:
         coarse, sources, back = grid.coarse(stride)
-        kappa = _curvature(coarse, *(dr.gather(type(x), x, sources[0]) for x in (position, normal, kind_real)),
-                           (NORMAL_SMOOTHING_PX // stride) | 1, CURVATURE_BASELINE_PX // stride)
+        kappa = _curvature(
+            coarse,
+            *(dr.gather(type(x), x, sources[0]) for x in (position, normal, kind_real)),
+            (NORMAL_SMOOTHING_PX // stride) | 1,
+            CURVATURE_BASELINE_PX // stride,
+        )
         return dr.gather(mi.Float, kappa, back)
     return _curvature(grid, position, normal, kind_real, NORMAL_SMOOTHING_PX, CURVATURE_BASELINE_PX)
 
@@ -105,7 +111,7 @@ def curvature(grid: PixelGrid, position, normal, kind_real, stride: int = CURVAT
 def _curvature(grid: PixelGrid, position, normal, kind_real, smoothing_px: int, baseline_px: int):
     """``curvature`` on ``grid`` with normals box-averaged over ``smoothing_px`` and
     differenced over ``baseline_px`` pixels."""
-    smooth, = grid.box([normal], smoothing_px)
+    (smooth,) = grid.box([normal], smoothing_px)
     smooth = smooth / dr.maximum(dr.norm(smooth), 1e-12)
     dr.eval(smooth)
     kappa2 = dr.zeros(mi.Float, dr.width(kind_real))  # squared rates: one square root at the end
@@ -161,8 +167,15 @@ def by_nearest_exponent(exponent, per_exponent: dict, default):
     return out
 
 
-def pixel_bands(grid: PixelGrid, inputs, brho, camera_pos: np.ndarray, settings: FilterSettings,
-                direct_band: DirectBand, env_band: float) -> dict:
+def pixel_bands(
+    grid: PixelGrid,
+    inputs,
+    brho,
+    camera_pos: np.ndarray,
+    settings: FilterSettings,
+    direct_band: DirectBand,
+    env_band: float,
+) -> dict:
     """Omega (rad / m, mi.Float) per pixel for every filtered buffer; ``inputs``: the
     tracer's buffers (``Buffers`` of Dr.Jit arrays); ``brho``: Brho (rad^-1) per pixel;
     ``camera_pos``: world metres; ``direct_band``: of the direct light filtered
@@ -170,7 +183,9 @@ def pixel_bands(grid: PixelGrid, inputs, brho, camera_pos: np.ndarray, settings:
     pos = inputs.position
     kappa = curvature(grid, pos, inputs.normal, inputs.M >= 0.5)
     d_cam = dr.norm(pos - mi.Vector3f(*map(float, camera_pos)))
-    slopes = occluder_slopes(grid, {d: slope_buffer(d, getattr(inputs, d)) for d in {v[1] for v in BUFFER_BANDS.values()}})
+    slopes = occluder_slopes(
+        grid, {d: slope_buffer(d, getattr(inputs, d)) for d in {v[1] for v in BUFFER_BANDS.values()}}
+    )
     by_model = {}  # buffers of one model and slope share their band (e.g. E_dir_rv, E_dir_v)
     for model, dist, _ in BUFFER_BANDS.values():
         if (model, dist) in by_model:

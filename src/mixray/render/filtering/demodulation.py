@@ -101,12 +101,17 @@ class GlossyMap(DirectionGrid):
         grid = self.directions().astype(np.float32)
         # Per source direction, its weighted radiance times each world axis: one product for
         # the three moment components.
-        sources = np.concatenate([weighted * d_world[:, axis:axis + 1] for axis in range(3)], axis=1)
-        values = np.concatenate([np.maximum(chunk @ d_world.T, 0.0) ** np.float32(exponent) @ sources
-                                 for chunk in np.array_split(grid, max(1, grid.shape[0] // 1024))])
+        sources = np.concatenate([weighted * d_world[:, axis : axis + 1] for axis in range(3)], axis=1)
+        values = np.concatenate(
+            [
+                np.maximum(chunk @ d_world.T, 0.0) ** np.float32(exponent) @ sources
+                for chunk in np.array_split(grid, max(1, grid.shape[0] // 1024))
+            ]
+        )
         values *= (exponent + 2) / (2 * np.pi)
-        self.moment = [mi.Float(np.ascontiguousarray(values[:, 3 * axis: 3 * axis + 3], np.float32).ravel())
-                       for axis in range(3)]
+        self.moment = [
+            mi.Float(np.ascontiguousarray(values[:, 3 * axis : 3 * axis + 3], np.float32).ravel()) for axis in range(3)
+        ]
 
     def with_cosine(self, r, n, active=True):
         """n . V(r) (mi.Color3f): the lobe's radiance about r on a surface of normal n,

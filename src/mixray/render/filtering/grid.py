@@ -51,9 +51,14 @@ class PixelGrid:
         top-left), per pixel its block's coarse index)."""
         coarse = PixelGrid(-(-self.height // stride), -(-self.width // stride))
         col, row = coarse.coords
-        sources = [mi.UInt32(dr.minimum(row * stride + dy, self.height - 1) * self.width
-                             + dr.minimum(col * stride + dx, self.width - 1))
-                   for dy in range(stride) for dx in range(stride)]
+        sources = [
+            mi.UInt32(
+                dr.minimum(row * stride + dy, self.height - 1) * self.width
+                + dr.minimum(col * stride + dx, self.width - 1)
+            )
+            for dy in range(stride)
+            for dx in range(stride)
+        ]
         col, row = self.coords
         return coarse, sources, mi.UInt32((row // stride) * coarse.width + col // stride)
 
@@ -187,7 +192,7 @@ class Window:
         self.back = mi.UInt32(dr.select(self.inside, row * width + col, 0))
 
     @classmethod
-    def around(cls, grid: PixelGrid, mask, margin: int = 0) -> "Window | None":
+    def around(cls, grid: PixelGrid, mask, margin: int = 0) -> Window | None:
         """The smallest window holding the pixels ``mask`` (mi.Bool, some true) and those
         within ``margin`` pixels of them along rows and columns, or None where it would cover
         more than DENSE_ABOVE of the image."""

@@ -78,7 +78,12 @@ def pack_shared_exponent(rgb, scale):
     e = dr.select(q_top >= 2**MANTISSA_BITS, e + 1, e)  # rounding carried into the next exponent
     inv_step = _power_of_two(MANTISSA_BITS - e)
     q = [mi.UInt32(dr.round(x * inv_step)) for x in v]
-    return q[0] | (q[1] << MANTISSA_BITS) | (q[2] << 2 * MANTISSA_BITS) | (mi.UInt32(e - EXPONENT_MIN) << 3 * MANTISSA_BITS)
+    return (
+        q[0]
+        | (q[1] << MANTISSA_BITS)
+        | (q[2] << 2 * MANTISSA_BITS)
+        | (mi.UInt32(e - EXPONENT_MIN) << 3 * MANTISSA_BITS)
+    )
 
 
 def unpack_shared_exponent_step(word):

@@ -42,8 +42,9 @@ def same_surface(key_j, nrm_j, key_i, nrm_i, tolerance, normal_cos: float):
     return (dz <= tolerance) & (cos_ij >= normal_cos), dz, cos_ij
 
 
-def fill_from_neighbours(grid: PixelGrid, surface, holds, lanes, arrays: list, settings: FilterSettings,
-                         radius: int = 2):
+def fill_from_neighbours(
+    grid: PixelGrid, surface, holds, lanes, arrays: list, settings: FilterSettings, radius: int = 2
+):
     """For the pixels ``lanes``, the mean of each of ``arrays`` (per-pixel mi.Float) over the
     (2 radius + 1)^2 window's pixels that hold samples of the kind (``holds``) on the same
     surface (``surface`` as the passes read it: depth within the depth tolerance, normal
@@ -57,14 +58,18 @@ def fill_from_neighbours(grid: PixelGrid, surface, holds, lanes, arrays: list, s
         r, c = row + k // side - radius, col + k % side - radius
         inside = (r >= 0) & (r < grid.height) & (c >= 0) & (c < grid.width)
         j = mi.UInt32(dr.select(inside, r * grid.width + c, 0))
-        on_surface, _, _ = same_surface(*unpack_surface(dr.gather(mi.UInt32, surface, j)), key_i, nrm_i, tolerance,
-                                        settings.normal_cos)
+        on_surface, _, _ = same_surface(
+            *unpack_surface(dr.gather(mi.UInt32, surface, j)), key_i, nrm_i, tolerance, settings.normal_cos
+        )
         w = dr.select(inside & dr.gather(mi.Bool, holds, j) & on_surface, 1.0, 0.0)
         return (k + 1, count + w, *(x + w * dr.gather(mi.Float, a, j) for x, a in zip(sums, arrays)))
 
     n = dr.width(lanes)
-    out = dr.while_loop((mi.Int32(0), dr.zeros(mi.Float, n), *(dr.zeros(mi.Float, n) for _ in arrays)),
-                        lambda k, *_: k < side * side, body)
+    out = dr.while_loop(
+        (mi.Int32(0), dr.zeros(mi.Float, n), *(dr.zeros(mi.Float, n) for _ in arrays)),
+        lambda k, *_: k < side * side,
+        body,
+    )
     count, sums = out[1], out[2:]
     means = [x / dr.maximum(count, 1.0) for x in sums]
     dr.eval(means, count)
@@ -85,7 +90,7 @@ def symmetric_reaches(grid: PixelGrid, holds, limit: int, around: np.ndarray) ->
     """Per axis, ``PixelGrid.symmetric_reach`` of the pixels ``holds`` (mi.Bool), worked out
     on the rectangle within ``limit`` pixels of ``around`` (host mask, H x W, holding at
     least the pixels that hold none; elsewhere both runs reach ``limit``): a virtual object's
-    surroundings, ~12 % of the demo's pixels (on the whole image: 5 ms)."""
+    surroundings, a small part of the image."""
     if not around.any():
         return [limit, limit]
     window = Window.around(grid, around, margin=limit)
@@ -146,12 +151,19 @@ def separable_pass(arrays: PassArrays, values: dict, taps, axis: int, settings: 
     for p in range(PASS_BLOCK):
         index, exists = blocks.pixel(p)
         key_i, nrm_i = centre_surface(surface, holds, index)
-        pixels.append(dict(
-            key=key_i, normal=nrm_i, tolerance=s.depth_tolerance * dr.abs(key_i),
-            taps=dr.select(exists, dr.gather(mi.Int32, taps, index), -1),  # -1: no pixel, no tap
-            step=dr.gather(mi.Float, step_m, index),
-            kernels=[(dr.gather(mi.Float, a, index), f if isinstance(f, float) else dr.gather(mi.Float, f, index))
-                     for a, f in (kernels[m[0]] for m in members)]))
+        pixels.append(
+            dict(
+                key=key_i,
+                normal=nrm_i,
+                tolerance=s.depth_tolerance * dr.abs(key_i),
+                taps=dr.select(exists, dr.gather(mi.Int32, taps, index), -1),  # -1: no pixel, no tap
+                step=dr.gather(mi.Float, step_m, index),
+                kernels=[
+                    (dr.gather(mi.Float, a, index), f if isinstance(f, float) else dr.gather(mi.Float, f, index))
+                    for a, f in (kernels[m[0]] for m in members)
+                ],
+            )
+        )
     reach = functools.reduce(dr.maximum, [q["taps"] for q in pixels])
     # Loop variables: per pixel of the block and group, 3 channel sums per member buffer,
     # then the weight sum.
@@ -182,8 +194,11 @@ def separable_pass(arrays: PassArrays, values: dict, taps, axis: int, settings: 
                 acc[at + 3 * len(group)] += wgt
         return (w + 1, *acc)
 
-    out = dr.while_loop((-reach, *(dr.zeros(mi.Float, n) for _ in range(PASS_BLOCK * size))),
-                        lambda w, *acc: w <= reach + (PASS_BLOCK - 1), body)[1:]
+    out = dr.while_loop(
+        (-reach, *(dr.zeros(mi.Float, n) for _ in range(PASS_BLOCK * size))),
+        lambda w, *acc: w <= reach + (PASS_BLOCK - 1),
+        body,
+    )[1:]
     # Per pixel of the block: the means, and a bit per group whose weights found any
     # neighbour (elsewhere the pixel keeps its own values, selected after placing).
     means = {name: [[] for _ in range(3)] for name in names}
@@ -203,6 +218,13 @@ def separable_pass(arrays: PassArrays, values: dict, taps, axis: int, settings: 
     bits = dr.select(centres, placed[0], 0)
     group_of = {b: g for g, group in enumerate(members) for b in group}
     result = dict(values)
-    result.update({name: [dr.select((bits >> group_of[i]) & 1 != 0, x, v)
-                          for x, v in zip(placed[1 + 3 * i:4 + 3 * i], values[name])] for i, name in enumerate(names)})
+    result.update(
+        {
+            name: [
+                dr.select((bits >> group_of[i]) & 1 != 0, x, v)
+                for x, v in zip(placed[1 + 3 * i : 4 + 3 * i], values[name])
+            ]
+            for i, name in enumerate(names)
+        }
+    )
     return result, bits == (1 << len(members)) - 1

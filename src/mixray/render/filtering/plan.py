@@ -24,8 +24,18 @@ PAIRS = (("E_dir_r", "E_dir_rv"), ("E_ind_r", "E_ind_rv"))
 # unfiltered and E_dir_* - E_sun_* is filtered on the rest's band.
 SUN_BUFFERS = {"E_dir_r": "E_sun_r", "E_dir_rv": "E_sun_rv", "E_dir_v": "E_sun_v"}
 # The tracer buffers the stage reads besides those above and their slope buffers.
-SURFACE_BUFFERS = ("M", "real_fraction", "position", "normal", "position_r", "normal_r", "position_v", "normal_v",
-                   "phong_exponent", "L_glossy_expected")
+SURFACE_BUFFERS = (
+    "M",
+    "real_fraction",
+    "position",
+    "normal",
+    "position_r",
+    "normal_r",
+    "position_v",
+    "normal_v",
+    "phong_exponent",
+    "L_glossy_expected",
+)
 
 
 @dataclass

@@ -60,8 +60,10 @@ def glossy_control_variate(lobe_expected, lobe: list, free: list) -> list:
     cancels. With L = v L_free + B (v the visible fraction, B the reflected scene), the best
     beta, Cov(L, L_free) / Var(L_free), is v: estimated as F(L) / F(L_free) clipped to [0,
     1]. Clamped at 0 (radiance). Per channel, mi.Float lists."""
-    return [dr.maximum(lob - dr.clip(lob / dr.maximum(f, 1e-30), 0.0, 1.0) * (f - lobe_expected[c]), 0.0)
-            for c, (lob, f) in enumerate(zip(lobe, free))]
+    return [
+        dr.maximum(lob - dr.clip(lob / dr.maximum(f, 1e-30), 0.0, 1.0) * (f - lobe_expected[c]), 0.0)
+        for c, (lob, f) in enumerate(zip(lobe, free))
+    ]
 
 
 @dataclass
@@ -89,8 +91,16 @@ class AxisAlignedFilter:
     """The bandwidth + filter stage: the tracer's buffers in (Dr.Jit arrays or numpy copies),
     numpy filtered buffers and AOVs out."""
 
-    def __init__(self, shape_hw, intrinsics, camera_pos, direct_light: tuple[DirectBand, IrradianceMap],
-                 env_band: float, lobe_exponents=(), settings: FilterSettings | None = None):
+    def __init__(
+        self,
+        shape_hw,
+        intrinsics,
+        camera_pos,
+        direct_light: tuple[DirectBand, IrradianceMap],
+        env_band: float,
+        lobe_exponents=(),
+        settings: FilterSettings | None = None,
+    ):
         """``shape_hw``: the image's (height, width); ``camera_pos``: world metres;
         ``direct_light``: (DirectBand, IrradianceMap) of the direct light filtered, the whole
         map's or, where the tracer splits a sun off, the rest's
@@ -117,8 +127,10 @@ class AxisAlignedFilter:
         angular = normal_bands(self.settings, brho)
         filtered, sig_px = self.run_passes(grid, inputs, bands, angular, profile)
         with section(profile, "filter.to_numpy"):
-            aovs = {**per_array({f"band_{k}": bands[k] for k in AOV_BUFFERS}, grid.to_numpy),
-                    **per_array({f"sigma_px_{k}": sig_px[k] for k in AOV_BUFFERS}, grid.to_numpy)}
+            aovs = {
+                **per_array({f"band_{k}": bands[k] for k in AOV_BUFFERS}, grid.to_numpy),
+                **per_array({f"sigma_px_{k}": sig_px[k] for k in AOV_BUFFERS}, grid.to_numpy),
+            }
             out = {k: grid.to_numpy(v) for k, v in filtered.items()}
         return out, aovs
 
@@ -130,9 +142,15 @@ class AxisAlignedFilter:
         cam = mi.Vector3f(*map(float, self.camera_pos))
         metres_per_px = dr.norm(inputs.position - cam) / (0.5 * (self.intr.fx + self.intr.fy))
         cap = s.max_radius_px / s.radius_in_sigmas
-        sig_px = per_array(bands, lambda b: dr.minimum(s.width_factor / dr.maximum(b, 1e-6) / dr.maximum(metres_per_px, 1e-6), cap))
+        sig_px = per_array(
+            bands, lambda b: dr.minimum(s.width_factor / dr.maximum(b, 1e-6) / dr.maximum(metres_per_px, 1e-6), cap)
+        )
         values = {k: [getattr(inputs, k)[c] for c in range(3)] for k in BUFFER_BANDS}
-        sun = {k: [getattr(inputs, v)[c] for c in range(3)] for k, v in SUN_BUFFERS.items() if getattr(inputs, v) is not None}
+        sun = {
+            k: [getattr(inputs, v)[c] for c in range(3)]
+            for k, v in SUN_BUFFERS.items()
+            if getattr(inputs, v) is not None
+        }
         for k, part in sun.items():  # the rest is filtered, the sun added back unfiltered
             values[k] = [a - b for a, b in zip(values[k], part)]
         for k, part in SCENE_PARTS.items():  # each part filtered on its own
@@ -170,21 +188,35 @@ class AxisAlignedFilter:
                 # Beside a virtual object, whose pixels hold no real samples, the real passes'
                 # reach is cut to what the other side reaches (the virtual kind's centres hold
                 # every pixel without real samples).
-                reaches = (symmetric_reaches(grid, holds, s.max_radius_px, region["virtual"]) if kind == "real"
-                           else [s.max_radius_px] * 2)
+                reaches = (
+                    symmetric_reaches(grid, holds, s.max_radius_px, region["virtual"])
+                    if kind == "real"
+                    else [s.max_radius_px] * 2
+                )
                 # A kind on a small part of the image (the virtual objects) is filtered on the
                 # rectangle around its pixels: a neighbour counts only if it holds samples of
                 # the kind, so nothing outside can reach in.
                 dr.eval(values, sun)  # the kinds before: evaluated once here, not again in each consumer
                 window = Window.around(grid, region[kind])
                 local = _Cropper(window)
-                plan = KindPlan(window.grid if window else grid, names, local(getattr(inputs, f"position_{suffix}")),
-                                local(getattr(inputs, f"normal_{suffix}")), local(inputs.L_glossy_expected),
-                                [(local(inv2var[k]), local(falloff[k])) for k in names],
-                                local(functools.reduce(dr.maximum, [sig_px[k] for k in names])), local(metres_per_px),
-                                local(holds), local(centres), [local(x) for x in reaches])
-                out, sun_out, reached = self._filter_kind(plan, {k: [local(c) for c in values[k]] for k in names},
-                                                          {k: [local(c) for c in sun[k]] for k in names if k in sun})
+                plan = KindPlan(
+                    window.grid if window else grid,
+                    names,
+                    local(getattr(inputs, f"position_{suffix}")),
+                    local(getattr(inputs, f"normal_{suffix}")),
+                    local(inputs.L_glossy_expected),
+                    [(local(inv2var[k]), local(falloff[k])) for k in names],
+                    local(functools.reduce(dr.maximum, [sig_px[k] for k in names])),
+                    local(metres_per_px),
+                    local(holds),
+                    local(centres),
+                    [local(x) for x in reaches],
+                )
+                out, sun_out, reached = self._filter_kind(
+                    plan,
+                    {k: [local(c) for c in values[k]] for k in names},
+                    {k: [local(c) for c in sun[k]] for k in names if k in sun},
+                )
                 values.update({k: [local.put(x, full) for x, full in zip(out[k], values[k])] for k in names})
                 sun.update({k: [local.put(x, full) for x, full in zip(sun_out[k], sun[k])] for k in sun_out})
                 filled[kind] = local.put(reached, holds)
@@ -260,10 +292,18 @@ class AxisAlignedFilter:
         environment part and its control variate by L_glossy_expected; L_glossy's part from
         the scene (``plan.SCENE_PARTS``) is not demodulated."""
         models = {BUFFER_BANDS[name][0] for name in plan.names}
-        per_model = demodulators(self.irradiance, "direct" in models, "glossy" in models and bool(self.lobe_bands),
-                                 plan.normal, plan.lobe_expected)
-        return {name: per_model[BUFFER_BANDS[name][0]] for name in plan.names
-                if BUFFER_BANDS[name][0] in per_model and name not in SCENE_PARTS.values()}
+        per_model = demodulators(
+            self.irradiance,
+            "direct" in models,
+            "glossy" in models and bool(self.lobe_bands),
+            plan.normal,
+            plan.lobe_expected,
+        )
+        return {
+            name: per_model[BUFFER_BANDS[name][0]]
+            for name in plan.names
+            if BUFFER_BANDS[name][0] in per_model and name not in SCENE_PARTS.values()
+        }
 
 
 class _Cropper:

@@ -78,7 +78,10 @@ def trace_primary(realmap, virtual, settings: TraceSettings) -> PrimaryHits:
         n=dr.select(is_real, n_r, n_v),
         wo=-ray.d,
         dist=dr.select(is_real, depth_r, si.t),
-        k_d=k_d, k_s=k_s, exponent=exponent, glossy=glossy & ~is_real,
+        k_d=k_d,
+        k_s=k_s,
+        exponent=exponent,
+        glossy=glossy & ~is_real,
         object_id=dr.select(shows_virtual, virtual.object_index(si, shows_virtual) + 1, 0),
     )
     dr.eval(prim)
@@ -97,8 +100,15 @@ def footprint_samples(realmap, virtual, settings: TraceSettings) -> FootprintSum
     the pooled estimates stay unbiased."""
     n_pixels = realmap.width * realmap.height
     footprint = virtual.screen_footprint(realmap.intr, realmap.cam_to_world, realmap.shape_hw).ravel()
-    types = (("virtual", mi.Float), ("rays", mi.Float), ("k_d", mi.Color3f), ("position_v", mi.Point3f),
-             ("normal_v", mi.Vector3f), ("position_r", mi.Point3f), ("normal_r", mi.Vector3f))
+    types = (
+        ("virtual", mi.Float),
+        ("rays", mi.Float),
+        ("k_d", mi.Color3f),
+        ("position_v", mi.Point3f),
+        ("normal_v", mi.Vector3f),
+        ("position_r", mi.Point3f),
+        ("normal_r", mi.Vector3f),
+    )
     out = FootprintSums(**{k: dr.zeros(t, n_pixels) for k, t in types})
     if virtual.empty or not footprint.any():
         return out
@@ -111,9 +121,15 @@ def footprint_samples(realmap, virtual, settings: TraceSettings) -> FootprintSum
     ray, si, is_real, (_, pos_r, n_r) = visible_surface(realmap, virtual, pixel, px, py)
     virt = ~is_real & si.is_valid()
     w_v, w_r = mi.Float(virt), mi.Float(~virt)
-    lanes = FootprintSums(virtual=w_v, rays=dr.full(mi.Float, 1.0, n_lanes), k_d=virtual.material(si, virt)[0],
-                          position_v=si.p * w_v, normal_v=face_against(si.sh_frame.n, ray.d) * w_v,
-                          position_r=pos_r * w_r, normal_r=n_r * w_r)
+    lanes = FootprintSums(
+        virtual=w_v,
+        rays=dr.full(mi.Float, 1.0, n_lanes),
+        k_d=virtual.material(si, virt)[0],
+        position_v=si.p * w_v,
+        normal_v=face_against(si.sh_frame.n, ray.d) * w_v,
+        position_r=pos_r * w_r,
+        normal_r=n_r * w_r,
+    )
     dr.eval(lanes)  # one kernel for all sums, not a ray cast for each
     for k, _ in types:
         total = getattr(out, k)

@@ -91,8 +91,14 @@ def draw_secondary(prim: PrimaryHits, realmap, env, settings, glossy_scene: bool
     rng = rng_stream(n_lanes, settings.seed, SEED_SECONDARY)
     origin = offset_origin(hit.pos, hit.n, hit.dist)
     n_per_pixel = settings.aa * settings.secondary
-    u_env, u1, u2 = interleaved_strata(parent // settings.aa, (lane % settings.secondary) * settings.aa + parent % settings.aa,
-                                       n_per_pixel, realmap.width, settings.seed, rng)
+    u_env, u1, u2 = interleaved_strata(
+        parent // settings.aa,
+        (lane % settings.secondary) * settings.aa + parent % settings.aa,
+        n_per_pixel,
+        realmap.width,
+        settings.seed,
+        rng,
+    )
     d_env, l_env, pdf_env = env.draw(rng, u_env)  # get_importance_sample, L_env
     lobe_prob = dr.select(hit.glossy, settings.lobe_probability, 0.0) if glossy_scene else None
     wi, pdf_i, cos_i = sample_brdf(hit.wo, hit.n, hit.exponent, lobe_prob, u1, u2, rng)  # sample_BRDF
@@ -182,8 +188,10 @@ def glossy_radiance(s: SecondarySamples, env, unoccluded_env, valid, l_ind, esca
     via_brdf = lobe_cos_i * dr.select(escaped, 1.0 / dr.maximum(pdf_env_i + s.pdf_i, 1e-20), 0.0) * l_env_i
     scale = phong_specular(hit.k_s, exponent, 1.0)
     zero = mi.Color3f(0.0)  # other surfaces: select, as their lobe terms need not be finite
-    return (dr.select(hit.glossy, scale * (via_table + via_brdf), zero),
-            dr.select(hit.glossy, scale * (lobe_cos_i / dr.maximum(s.pdf_i, 1e-20) * l_ind), zero))
+    return (
+        dr.select(hit.glossy, scale * (via_table + via_brdf), zero),
+        dr.select(hit.glossy, scale * (lobe_cos_i / dr.maximum(s.pdf_i, 1e-20) * l_ind), zero),
+    )
 
 
 def occluder_slope(cos_theta, hit_dist, active):
