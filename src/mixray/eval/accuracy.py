@@ -117,9 +117,10 @@ def time_to_reach(curve: list[dict], target_rmse: float) -> tuple[float, bool]:
 
 
 def occlusion_agreement(renderer: Renderer, gt, buffers: dict, rays_per_pixel: int = 64, seed: int = 5) -> dict:
-    """Where the screen-space march and the true real geometry disagree, seen from the
-    virtual surfaces: cosine-distributed rays from every fully virtual pixel's surface,
-    traced by ``realmap.march`` (what mixray knows) and against the real shapes (truth).
+    """Where mixray's real world (the march, or the real shapes of the scene's
+    ``real_geometry`` mode) and the true real geometry disagree, seen from the virtual
+    surfaces: cosine-distributed rays from every fully virtual pixel's surface, traced by
+    ``Renderer.real_world`` (what mixray knows) and against the real shapes (truth).
     ``missed_occluders``: fraction of rays the truth blocks and the march lets through (real
     surfaces off-screen or hidden behind others), the leading cause of too-bright virtual
     objects; ``false_occluders``: the reverse (the depth map's surfaces taken as solid)."""
@@ -133,7 +134,7 @@ def occlusion_agreement(renderer: Renderer, gt, buffers: dict, rays_per_pixel: i
     rng = mi.PCG32(len(pos), initstate=seed)
     d = mi.Frame3f(n).to_world(mi.warp.square_to_cosine_hemisphere(mi.Point2f(rng.next_float32(), rng.next_float32())))
     origin = mi.Point3f(to_mi(pos)) + n * 2e-3
-    ss_hit, _, _ = renderer.realmap.march(origin, d, mi.Bool(True))
+    ss_hit, _ = renderer.real_world.occlusion(origin, d, mi.Bool(True))
     real = groundtruth.real_scene(gt)  # kept alive until the lazy ray_test result is evaluated
     true_hit = real.ray_test(mi.Ray3f(origin, d))
     dr.eval(ss_hit, true_hit)

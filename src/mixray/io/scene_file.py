@@ -18,6 +18,7 @@ from ..errors import InputError
 from ..render.camera import Intrinsics, pose_to_matrix
 from ..render.capture import Capture, load_color, load_depth
 from ..render.environment import Environment, load_environment, up_yaw_matrix
+from ..render.realgeometry import REAL_GEOMETRY_MODES, GeometrySettings
 from ..render.realworld import MarchSettings
 from ..render.tracer import TraceSettings
 from ..render.virtual import Material, VirtualObject, load_shape, mesh_shape, object_transform
@@ -31,7 +32,17 @@ SCHEMA = {
     "envmap": {"path", "rotation", "up", "yaw", "scale"},
     "object": {"mesh", "translate", "rotate", "scale", "material", "name"},
     "material": {"type", "albedo", "texture", "exponent", "specular"},
-    "render": {"aa", "secondary", "seed", "ss_steps", "ss_growth", "ss_thickness", "ss_start"},
+    "render": {
+        "aa",
+        "secondary",
+        "seed",
+        "ss_steps",
+        "ss_growth",
+        "ss_thickness",
+        "ss_start",
+        "real_geometry",
+        "extend_planes",
+    },
 }
 
 
@@ -72,6 +83,7 @@ class Scene:
     march: MarchSettings = field(default_factory=MarchSettings)
     path: str | None = None
     sequence: Sequence | None = None
+    geometry: GeometrySettings = field(default_factory=GeometrySettings)
 
 
 class _Fields:
@@ -321,4 +333,11 @@ def load_scene(path: str | os.PathLike) -> Scene:
     )
     if march.growth <= 1:
         raise r.error("ss_growth", f"must be > 1, got {march.growth}")
-    return Scene(capture, environment, objects, trace, march, path, sequence)
+    mode = r.table.get("real_geometry", "screen")
+    if mode not in REAL_GEOMETRY_MODES:
+        raise r.error("real_geometry", f"expected one of {list(REAL_GEOMETRY_MODES)}, got {mode!r}")
+    planes = r.table.get("extend_planes", False)
+    if not isinstance(planes, bool):
+        raise r.error("extend_planes", f"expected true or false, got {planes!r}")
+    geometry = GeometrySettings(mode=mode, extend_planes=planes)
+    return Scene(capture, environment, objects, trace, march, path, sequence, geometry)

@@ -16,6 +16,7 @@ from .buffers import Buffers, to_numpy_buffers
 from .composite import Layers, composite, estimate_exposure
 from .environment import EnvSampler
 from .filtering import AxisAlignedFilter, FilterSettings, GlossyMap, filtered_direct_light
+from .realgeometry import RealGeometry, RealWorld
 from .realworld import RealWorldMap, Surface
 from .spectrum import detect_sun, environment_power, power_band
 from .tracer import TraceScene, TraceSettings
@@ -81,8 +82,21 @@ class Renderer:
             if self.exposure is None:
                 self.exposure = estimate_exposure(scene.capture.color, self.normal_world(), self.table)
             self.cam_radiance = self.realmap.radiance_env_units(self.exposure)
+        with stage_timer(self.setup_timings, "real_geometry"):
+            geometry = scene.geometry
+            self.real_geometry = None
+            if geometry.mode != "screen" or geometry.extend_planes:
+                radiance = scene.capture.color / np.float32(self.exposure)
+                self.real_geometry = RealGeometry(self.realmap, self.cam_radiance, radiance, geometry)
+            self.real_world = RealWorld(self.realmap, self.cam_radiance, self.real_geometry)
         self.trace_scene = TraceScene(
-            self.realmap, self.virtual, self.env, self.cam_radiance, self.glossy_maps, self.sun_luminance
+            self.realmap,
+            self.virtual,
+            self.env,
+            self.cam_radiance,
+            self.glossy_maps,
+            self.sun_luminance,
+            self.real_world,
         )
 
     def normal_world(self) -> np.ndarray:
@@ -145,6 +159,8 @@ class Renderer:
                 "sun_luminance": self.sun_luminance,
                 "filter": vars(self.filter.settings),
                 "march": vars(self.scene.march),
+                "real_geometry": vars(self.scene.geometry),
+                "planes": len(self.real_geometry.planes) if self.real_geometry else 0,
             },
         )
 

@@ -14,6 +14,7 @@ import drjit as dr
 
 from ...timing import section
 from ..buffers import Buffers, accumulate
+from ..realgeometry import RealWorld
 from .primary import FOOTPRINT_SAMPLES, PrimaryHits, expected_lobe_radiance, footprint_samples, trace_primary
 from .sampling import TraceSettings
 from .secondary import LaneEstimates, trace_secondary
@@ -26,7 +27,8 @@ class TraceScene:
     """What the tracer sees: the real-world map, the virtual scene, the environment's
     sampler (``EnvTable`` or ``EnvSampler``), the real surfaces' radiance per pixel
     (L_cam / exposure, env units), a ``GlossyMap`` per Phong exponent of the scene's glossy
-    materials, and the map's sun luminance (None: no sun split)."""
+    materials, the map's sun luminance (None: no sun split), and how rays meet the real
+    world (``realgeometry.RealWorld``; None: the screen-space march)."""
 
     realmap: object
     virtual: object
@@ -34,6 +36,10 @@ class TraceScene:
     cam_radiance: object
     glossy_maps: dict
     sun_luminance: float | None = None
+    real: RealWorld | None = None
+
+    def real_world(self) -> RealWorld:
+        return self.real or RealWorld(self.realmap, self.cam_radiance, None)
 
 
 def trace(scene: TraceScene, settings: TraceSettings, profile: dict | None = None) -> Buffers:

@@ -111,7 +111,7 @@ def draw_secondary(prim: PrimaryHits, realmap, env, settings, glossy_scene: bool
 
 def trace_secondary(prim: PrimaryHits, scene, settings) -> LaneEstimates:
     """Lines 13-41 for every secondary sample of ``scene`` (``tracer.TraceScene``)."""
-    realmap, virtual = scene.realmap, scene.virtual
+    realmap, virtual, real = scene.realmap, scene.virtual, scene.real_world()
     glossy_scene = virtual.any_glossy
     s, env_secondary = draw_secondary(prim, realmap, scene.env, settings, glossy_scene)
     is_real = s.hit.is_real
@@ -121,7 +121,7 @@ def trace_secondary(prim: PrimaryHits, scene, settings) -> LaneEstimates:
     lit = s.cos_env > 0
     shadow_ray = mi.Ray3f(s.origin, s.d_env)
     hit_dist_v = virtual.hit_distance(shadow_ray, lit)  # trace_optix_sray
-    hit_r, hit_dist_r, _ = realmap.march(s.origin, s.d_env, lit)  # trace_ss_sray
+    hit_r, hit_dist_r = real.occlusion(s.origin, s.d_env, lit)  # trace_ss_sray
     e_sample = s.l_env * (dr.maximum(s.cos_env, 0.0) / s.pdf_env)
     unoccluded_r = lit & ~hit_r
     unoccluded_rv = unoccluded_r & ~dr.isfinite(hit_dist_v)
@@ -144,9 +144,8 @@ def trace_secondary(prim: PrimaryHits, scene, settings) -> LaneEstimates:
     # --- Indirect illumination (lines 26-40)
     valid = (s.cos_i > 0) & (s.pdf_i > 0)
     ray_ind = mi.Ray3f(s.origin, s.wi)
-    hit_dist_v, l_ind_v = trace_virtual_iray(ray_ind, valid, realmap, virtual, env_secondary)
-    hit_r, hit_dist_r, hit_pixel = realmap.march(s.origin, s.wi, valid)  # trace_ss_iray
-    l_ind_r = dr.gather(mi.Color3f, scene.cam_radiance, hit_pixel, hit_r)
+    hit_dist_v, l_ind_v = trace_virtual_iray(ray_ind, valid, real, virtual, env_secondary)
+    hit_r, hit_dist_r, l_ind_r = real.trace(s.origin, s.wi, valid)  # trace_ss_iray
     nearest_virtual = dr.isfinite(hit_dist_v) & (hit_dist_v < hit_dist_r)
     # Nearer hit wins; only-virtual / only-real hits and misses are the cases line 37 omits.
     l_ind_rv = dr.select(nearest_virtual, l_ind_v, dr.select(hit_r, l_ind_r, zero))
@@ -201,7 +200,7 @@ def occluder_slope(cos_theta, hit_dist, active):
     return dr.select(active & dr.isfinite(hit_dist), cos_theta * cos_theta / dr.maximum(hit_dist, 1e-3), 0.0)
 
 
-def trace_virtual_iray(ray, active, realmap, virtual, env_sample):
+def trace_virtual_iray(ray, active, real, virtual, env_sample):
     """trace_optix_iray: the virtual indirect hit's distance (+inf if none) and outgoing
     radiance (env units). Few indirect rays hit a virtual object, so their shading runs as
     a compacted wavefront over the hit lanes alone, then is scattered back."""
@@ -211,14 +210,14 @@ def trace_virtual_iray(ray, active, realmap, virtual, env_sample):
     if dr.width(lanes) > 0:
         sub_ray = dr.gather(mi.Ray3f, ray, lanes)
         sub_env = tuple(dr.gather(type(x), x, lanes) for x in env_sample)
-        dr.scatter(radiance, shade_virtual_hit(sub_ray, realmap, virtual, sub_env), lanes)
+        dr.scatter(radiance, shade_virtual_hit(sub_ray, real, virtual, sub_env), lanes)
     return hit_dist, radiance
 
 
-def shade_virtual_hit(ray, realmap, virtual, env_sample):
+def shade_virtual_hit(ray, real, virtual, env_sample):
     """Radiance leaving the virtual hit of ``ray`` towards its origin: diffuse k_d / pi times
     one secondary shadow ray to ``env_sample`` = (direction, L_env, pdf), a table sample,
-    tested against virtual and real occluders."""
+    tested against virtual and real (``realgeometry.RealWorld``) occluders."""
     si = virtual.intersect(ray, mi.Bool(True))
     hit = si.is_valid()
     n = face_against(si.sh_frame.n, ray.d)
@@ -228,6 +227,6 @@ def shade_virtual_hit(ray, realmap, virtual, env_sample):
     lit = hit & (cos_env > 0)
     origin = offset_origin(si.p, n, si.t)
     blocked_v = dr.isfinite(virtual.hit_distance(mi.Ray3f(origin, d_env), lit))
-    blocked_r, _, _ = realmap.march(origin, d_env, lit & ~blocked_v)
+    blocked_r, _ = real.occlusion(origin, d_env, lit & ~blocked_v)
     visible = lit & ~blocked_v & ~blocked_r
     return dr.select(visible, k_d * l_env * (cos_env / (np.pi * pdf_env)), mi.Color3f(0.0))

@@ -1,11 +1,16 @@
-"""Ground truth: the Mitsuba side sees and shades what mixray sees and shades."""
+"""The Mitsuba peer scenes (eval.peers): the Mitsuba side sees and shades what mixray sees
+and shades."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from mixray.capture import Intrinsics
+from mixray.eval.groundtruth import _trs, camera_pose
+from mixray.eval.peers import NEAR_CLIP_M, mitsuba_envmap, mitsuba_sensor, register_phong
+from mixray.render.camera import Intrinsics, pixel_centre_rays
+from mixray.render.environment import EnvSampler, make_environment
+from mixray.render.tracer.sampling import phong_lobe, phong_specular
 
 W, H = 40, 30
 INTR = Intrinsics(36.0, 36.0, 19.5, 14.5)
@@ -26,14 +31,18 @@ def test_sensor_rays_match_our_camera_rays():
     offset is 2 % off."""
     import mitsuba as mi
 
-    from mixray.capture import pixel_centre_rays
-    from mixray.groundtruth import NEAR_CLIP_M, _trs, camera_pose, mitsuba_sensor
-
     pose = camera_pose(25.0)
     # Normal (0, -0.5, -0.87) rotated 20 degrees about y: slanted in both image axes.
     plane = {"type": "rectangle", "to_world": _trs((0.3, 0.8, 2.5), (150, 20, 0), (20, 20, 1))}
-    aov = _render({"type": "scene", "integrator": {"type": "aov", "aovs": "t:depth"},
-                   "sensor": mitsuba_sensor(INTR, pose, W, H, 256), "plane": plane}, 256)[..., -1]
+    aov = _render(
+        {
+            "type": "scene",
+            "integrator": {"type": "aov", "aovs": "t:depth"},
+            "sensor": mitsuba_sensor(INTR, pose, W, H, 256),
+            "plane": plane,
+        },
+        256,
+    )[..., -1]
     o, d, dir_cam_z = pixel_centre_rays(INTR, pose, W, H)
     real = mi.load_dict({"type": "scene", "plane": plane})  # alive until si is evaluated
     si = real.ray_intersect(mi.Ray3f(o, d))
@@ -48,18 +57,26 @@ def test_envmap_orientation_matches_ours():
     our lookup (nearest texel) agree to within the interpolation difference of a smooth
     map (half a texel of its steepest slope, 0.013 here, bound 0.03); a mirrored axis
     would differ by up to 1."""
-    from mixray.capture import pixel_centre_rays
-    from mixray.envmap import EnvSampler, make_environment
-    from mixray.groundtruth import camera_pose, mitsuba_envmap, mitsuba_sensor
-
     v, u = np.meshgrid((np.arange(64) + 0.5) / 64, (np.arange(128) + 0.5) / 128, indexing="ij")
-    radiance = np.stack([1 + 0.5 * np.sin(2 * np.pi * u), 1 + 0.5 * np.cos(np.pi * v),
-                         1 + 0.25 * np.sin(2 * np.pi * u + 1) * np.sin(np.pi * v)], -1).astype(np.float32)
+    radiance = np.stack(
+        [
+            1 + 0.5 * np.sin(2 * np.pi * u),
+            1 + 0.5 * np.cos(np.pi * v),
+            1 + 0.25 * np.sin(2 * np.pi * u + 1) * np.sin(np.pi * v),
+        ],
+        -1,
+    ).astype(np.float32)
     env = make_environment(radiance, rotation=(10, 35, -5))
     pose = camera_pose(-20.0)  # looking up a little: sky and horizon
-    theirs = _render({"type": "scene", "integrator": {"type": "path", "max_depth": 1},
-                      "sensor": mitsuba_sensor(Intrinsics(12.0, 12.0, 19.5, 14.5), pose, W, H, 16),
-                      "env": mitsuba_envmap(env)}, 16)[..., :3]
+    theirs = _render(
+        {
+            "type": "scene",
+            "integrator": {"type": "path", "max_depth": 1},
+            "sensor": mitsuba_sensor(Intrinsics(12.0, 12.0, 19.5, 14.5), pose, W, H, 16),
+            "env": mitsuba_envmap(env),
+        },
+        16,
+    )[..., :3]
     _, d, _ = pixel_centre_rays(Intrinsics(12.0, 12.0, 19.5, 14.5), pose, W, H)
     ours = np.array(EnvSampler(env).eval(d)).T.reshape(H, W, 3)
     assert np.max(np.abs(theirs - ours)) < 0.03
@@ -69,12 +86,16 @@ def test_envmap_orientation_matches_ours():
 def phong():
     import mitsuba as mi
 
-    from mixray.groundtruth import register_phong
-
     register_phong()
     k_d, k_s, n = 0.3, 0.6, 20.0
-    bsdf = mi.load_dict({"type": "mixray_phong", "k_d": {"type": "rgb", "value": [k_d] * 3},
-                         "k_s": {"type": "rgb", "value": [k_s] * 3}, "exponent": n})
+    bsdf = mi.load_dict(
+        {
+            "type": "mixray_phong",
+            "k_d": {"type": "rgb", "value": [k_d] * 3},
+            "k_s": {"type": "rgb", "value": [k_s] * 3},
+            "exponent": n,
+        }
+    )
     return bsdf, k_d, k_s, n
 
 
@@ -90,11 +111,9 @@ def _interaction(wi, count):
 
 def test_phong_plugin_evaluates_the_tracers_brdf(phong):
     """eval(wo) = (k_d / pi + k_s (n + 2) / (2 pi) cos^n alpha) cos theta_o, the tracer's
-    phong_specular and lobe (tracer.phong_lobe) in Mitsuba's local frame."""
+    phong_specular and lobe (tracer.sampling.phong_lobe) in Mitsuba's local frame (1e-5)."""
     import drjit as dr
     import mitsuba as mi
-
-    from mixray.tracer import phong_lobe, phong_specular
 
     bsdf, k_d, k_s, n = phong
     rng = np.random.default_rng(0)
@@ -122,27 +141,21 @@ def test_phong_plugin_sampling_is_unbiased(phong):
     wi = np.array([0.5, 0.0, np.sqrt(0.75)])
     rng = np.random.default_rng(1)
     u = rng.random((count, 3)).astype(np.float32)
-    _, weight = bsdf.sample(mi.BSDFContext(), _interaction(wi, count), mi.Float(u[:, 0]),
-                            mi.Point2f(mi.Float(u[:, 1]), mi.Float(u[:, 2])), True)
+    _, weight = bsdf.sample(
+        mi.BSDFContext(),
+        _interaction(wi, count),
+        mi.Float(u[:, 0]),
+        mi.Point2f(mi.Float(u[:, 1]), mi.Float(u[:, 2])),
+        True,
+    )
     w = np.array(weight)[0]
     # Quadrature over the hemisphere (theta, phi midpoints).
-    t, p = np.meshgrid((np.arange(1024) + 0.5) * (np.pi / 2) / 1024, (np.arange(2048) + 0.5) * 2 * np.pi / 2048,
-                       indexing="ij")
+    t, p = np.meshgrid(
+        (np.arange(1024) + 0.5) * (np.pi / 2) / 1024, (np.arange(2048) + 0.5) * 2 * np.pi / 2048, indexing="ij"
+    )
     d = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], -1)
     mirror = np.array([-wi[0], -wi[1], wi[2]])
     lobe = np.maximum(d @ mirror, 0) ** n
     d_omega = np.sin(t) * (np.pi / 2 / 1024) * (2 * np.pi / 2048)
     albedo = k_d + k_s * (n + 2) / (2 * np.pi) * np.sum(lobe * np.cos(t) * d_omega)
     assert abs(w.mean() - albedo) < 4 * w.std() / np.sqrt(count), (w.mean(), albedo)
-
-
-def test_time_to_reach_follows_the_power_law():
-    """On an exact 1/sqrt(t) curve the fit extrapolates exactly; a target on the curve is
-    read off the measured points."""
-    from mixray.eval_groundtruth import time_to_reach
-
-    curve = [{"spp": s, "time_s": 0.01 * s, "rmse": 0.5 / np.sqrt(0.01 * s)} for s in (1, 2, 4, 8, 16, 32)]
-    t, extrapolated = time_to_reach(curve, 0.5 / np.sqrt(10.0))
-    assert extrapolated and t == pytest.approx(10.0, rel=1e-6)
-    t, extrapolated = time_to_reach(curve, curve[3]["rmse"])
-    assert not extrapolated and t == pytest.approx(curve[3]["time_s"])

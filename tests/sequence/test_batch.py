@@ -1,4 +1,5 @@
-"""Sequence rendering: Ray workers against serial rendering, per-frame failure, resuming."""
+"""Sequence rendering (sequence.batch): Ray workers against serial rendering, per-frame
+failure, resuming, frame ranges."""
 
 from __future__ import annotations
 
@@ -7,20 +8,22 @@ import os
 import imageio.v3 as iio
 import numpy as np
 import pytest
-
-import mixray
-from mixray.capture import Intrinsics
-from mixray.outputs import read_exr, write_exr
-from mixray.render_seq import render_sequence
-from mixray.synthetic import plane_capture
 from scipy.spatial.transform import Rotation
 
-from conftest import FLOOR_Y, pitched_pose
+import mixray
+from mixray.eval.synthetic import plane_capture
+from mixray.io.images import read_exr, write_exr
+from mixray.render.camera import Intrinsics
+from mixray.sequence.batch import render_sequence
+
+from ..helpers import FLOOR_Y, pitched_pose
 
 W, H = 32, 24
 INTR = Intrinsics(20.0, 20.0, 15.5, 11.5)
 FRAMES = 4
-CUBE = "\n".join(f"v {x} {y} {z}" for x in (-0.1, 0.1) for y in (FLOOR_Y - 0.2, FLOOR_Y) for z in (1.0, 1.2)) + """
+CUBE = (
+    "\n".join(f"v {x} {y} {z}" for x in (-0.1, 0.1) for y in (FLOOR_Y - 0.2, FLOOR_Y) for z in (1.0, 1.2))
+    + """
 f 1 2 4 3
 f 5 7 8 6
 f 1 5 6 2
@@ -28,6 +31,7 @@ f 3 4 8 7
 f 1 3 7 5
 f 2 6 8 4
 """
+)
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +76,11 @@ def frames_of(out):
     return {n: read_exr(os.path.join(folder, n)) for n in sorted(os.listdir(folder)) if n.endswith(".exr")}
 
 
+@pytest.mark.slow
 def test_ray_workers_render_what_serial_renders(plain_sequence, tmp_path):
+    """Two local Ray workers render the four frames bit-identically to a serial run (same
+    seeds, same fused maps, same kernels), the frames differ from each other (none copied),
+    and the video is written. Slow: starting Ray takes ~15 s."""
     scene = str(plain_sequence / "scene.toml")
     serial = render_sequence(scene, str(tmp_path / "serial"), workers=0, progress=False)
     ray_run = render_sequence(scene, str(tmp_path / "ray"), workers=2, progress=False)
@@ -80,29 +88,31 @@ def test_ray_workers_render_what_serial_renders(plain_sequence, tmp_path):
     assert ray_run["runner"] == "ray local, 2 workers"
     a, b = frames_of(tmp_path / "serial"), frames_of(tmp_path / "ray")
     assert sorted(a) == [f"frame_{i:06d}.exr" for i in range(FRAMES)] == sorted(b)
-    for name in a:  # same seeds, same fused maps, same kernels: bit-identical
+    for name in a:
         for channel in a[name]:
             assert np.array_equal(a[name][channel], b[name][channel]), (name, channel)
-    # Frames differ (the cube moves in the image, seeds differ): not one frame copied.
     assert not np.array_equal(a["frame_000000.exr"]["R"], a["frame_000001.exr"]["R"])
     assert os.path.getsize(tmp_path / "ray" / "sequence.mp4") > 0
 
 
 def test_corrupt_depth_fails_alone_and_resume_skips_finished(plain_sequence, tmp_path):
+    """A corrupt depth image fails its frame alone, with an error naming the file; the others
+    are written whole (nothing half-written), with the video. Repaired and run again, only
+    that frame is rendered; the finished ones are skipped untouched. (Serial: the failure
+    is found while fusing, before any worker; the Ray path is the test above.)"""
     broken = tmp_path / "broken"
     os.system(f"cp -r {plain_sequence} {broken}")
     bad = broken / "depth" / "002.png"
     bad.write_bytes(b"\x89PNG not really")
     out = tmp_path / "out"
-    report = render_sequence(str(broken / "scene.toml"), str(out), workers=2, progress=False)
+    report = render_sequence(str(broken / "scene.toml"), str(out), workers=0, progress=False)
     assert report["failed"] == [2]
     error = report["per_frame"][2]["error"]
     assert str(bad) in error, error
     names = sorted(os.listdir(out / "frames"))
-    assert names == [f"frame_{i:06d}.{e}" for i in (0, 1, 3) for e in ("exr", "png")]  # nothing half-written
+    assert names == [f"frame_{i:06d}.{e}" for i in (0, 1, 3) for e in ("exr", "png")]
     assert os.path.isfile(out / "sequence.mp4")
     stamps = {n: os.path.getmtime(out / "frames" / n) for n in names}
-    # Repaired and run again: only frame 2 is rendered.
     os.system(f"cp {plain_sequence / 'depth' / '002.png'} {bad}")
     again = render_sequence(str(broken / "scene.toml"), str(out), workers=0, progress=False)
     statuses = [r["status"] for r in again["per_frame"]]
@@ -111,8 +121,10 @@ def test_corrupt_depth_fails_alone_and_resume_skips_finished(plain_sequence, tmp
 
 
 def test_frame_range_selects_and_validates(plain_sequence, tmp_path):
-    report = render_sequence(str(plain_sequence / "scene.toml"), str(tmp_path / "o"), frames="1:3", workers=0,
-                             progress=False)
+    """--frames "1:3" renders frames 1 and 2; a range selecting none is an InputError."""
+    report = render_sequence(
+        str(plain_sequence / "scene.toml"), str(tmp_path / "o"), frames="1:3", workers=0, progress=False
+    )
     assert report["frames"] == [1, 2]
     with pytest.raises(mixray.InputError, match="selects no frame"):
         render_sequence(str(plain_sequence / "scene.toml"), str(tmp_path / "o"), frames="7:9", workers=0)

@@ -1,4 +1,5 @@
-"""TUM RGB-D sequences: association, trajectory interpolation, the bundled fr1_360 frames."""
+"""TUM RGB-D sequences (sequence.loaders): association, trajectory interpolation, the bundled
+fr1_360 frames and their poses."""
 
 from __future__ import annotations
 
@@ -9,20 +10,24 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import mixray
-from mixray.sequence import associate, load_tum_sequence, read_trajectory
+from mixray.sequence.loaders import TUM_INTRINSICS, associate, load_tum_sequence, read_trajectory
 
-FR1 = os.path.join(os.path.dirname(__file__), "..", "examples", "tum_fr1_360")
+from ..helpers import FR1
 
 
 def test_association_is_nearest_one_to_one_within_tolerance():
+    """Nearest timestamps, one to one, within 20 ms: 0.033 takes 0.031 (closer than 0.037);
+    0.100 has nothing within 20 ms; 0.500 neither."""
     rgb = [0.000, 0.033, 0.066, 0.100, 0.500]
     depth = [0.004, 0.031, 0.037, 0.071, 0.300]
     pairs = associate(rgb, depth, max_difference=0.02)
-    # 0.033 takes 0.031 (closer than 0.037); 0.100 has nothing within 20 ms; 0.500 neither.
     assert pairs == [(0, 0), (1, 1), (2, 3)]
 
 
 def test_pose_at_a_row_timestamp_is_that_row_and_midpoints_slerp():
+    """At a row's timestamp the pose is that row (1e-9); half-way between two rows the
+    rotation is half-way along the geodesic (1 micro-radian, the precision of angles
+    recovered from rotation matrices) and the translation the midpoint."""
     traj = read_trajectory(os.path.join(FR1, "groundtruth.txt"))
     k = 1000
     m = traj.pose(float(traj.times[k]))
@@ -31,28 +36,29 @@ def test_pose_at_a_row_timestamp_is_that_row_and_midpoints_slerp():
     t_mid = 0.5 * (traj.times[k] + traj.times[k + 1])
     r0, r1 = (Rotation.from_quat(traj.quaternions[i]) for i in (k, k + 1))
     r_mid = Rotation.from_matrix(traj.pose(float(t_mid))[:3, :3])
-    # Spherical-linear: the midpoint lies half-way along the geodesic (to 1 micro-radian, the
-    # precision of angles recovered from rotation matrices).
     assert np.isclose((r0.inv() * r_mid).magnitude(), 0.5 * (r0.inv() * r1).magnitude(), rtol=0, atol=1e-6)
     assert np.isclose((r_mid.inv() * r1).magnitude(), 0.5 * (r0.inv() * r1).magnitude(), rtol=0, atol=1e-6)
     assert np.allclose(traj.pose(float(t_mid))[:3, 3], 0.5 * (traj.translations[k] + traj.translations[k + 1]))
 
 
 def test_bundled_fr1_frames_load_with_poses():
+    """The five bundled frames: colour and depth within 10 ms of each other (offsets
+    3.7-7.7 ms), files present, interpolated poses within 5 mm of the nearest mocap row (100
+    Hz: within 5 ms of a row, the camera moves < 1 m/s), rotations orthonormal."""
     frames = load_tum_sequence(FR1)
     assert len(frames) == 5
     traj = read_trajectory(os.path.join(FR1, "groundtruth.txt"))
     for f in frames:
-        assert abs(f.timestamp - f.depth_timestamp) < 0.01  # colour-depth offsets 3.7-7.7 ms
+        assert abs(f.timestamp - f.depth_timestamp) < 0.01
         assert os.path.isfile(f.color_path) and os.path.isfile(f.depth_path)
         nearest = np.argmin(np.abs(traj.times - f.timestamp))
-        # Mocap at 100 Hz: the interpolated pose is within 5 ms of a row; the camera moves
-        # < 1 m/s here, so < 5 mm apart.
         assert np.linalg.norm(f.cam_to_world[:3, 3] - traj.translations[nearest]) < 0.005
         assert np.allclose(f.cam_to_world[:3, :3] @ f.cam_to_world[:3, :3].T, np.eye(3), atol=1e-9)
 
 
 def test_rgb_and_depth_lists_are_associated(tmp_path):
+    """rgb.txt and depth.txt (comments skipped) are associated in order; without a
+    groundtruth.txt the frames have no pose."""
     (tmp_path / "rgb.txt").write_text("# colour\n1.000 rgb/a.png\n1.033 rgb/b.png\n")
     (tmp_path / "depth.txt").write_text("1.004 depth/a.png\n1.030 depth/b.png\n")
     for p in ("rgb/a.png", "rgb/b.png", "depth/a.png", "depth/b.png"):
@@ -60,10 +66,12 @@ def test_rgb_and_depth_lists_are_associated(tmp_path):
         (tmp_path / p).write_bytes(b"")
     frames = load_tum_sequence(str(tmp_path))
     assert [os.path.basename(f.depth_path) for f in frames] == ["a.png", "b.png"]
-    assert frames[0].cam_to_world is None  # no groundtruth.txt
+    assert frames[0].cam_to_world is None
 
 
 def test_bad_inputs_name_file_and_line(tmp_path):
+    """A short trajectory line is an error naming the file and its line; a pose asked for
+    outside the trajectory's time span is refused."""
     (tmp_path / "groundtruth.txt").write_text("1.0 0 0 0 0 0 0 1\n1.1 0 0 0\n")
     with pytest.raises(mixray.InputError) as err:
         read_trajectory(str(tmp_path / "groundtruth.txt"))
@@ -80,8 +88,12 @@ def _corners(gray, depth_m, count_percentile=97.0, spacing=15, margin=30):
     gx, gy = ndimage.sobel(gray, 1), ndimage.sobel(gray, 0)
     sxx, syy, sxy = (ndimage.gaussian_filter(a, 2) for a in (gx * gx, gy * gy, gx * gy))
     response = sxx * syy - sxy**2 - 0.05 * (sxx + syy) ** 2
-    smooth = (ndimage.minimum_filter(depth_m, 7) > 0) & (ndimage.maximum_filter(depth_m, 7) - ndimage.minimum_filter(depth_m, 7) < 0.02)
-    peaks = (response == ndimage.maximum_filter(response, spacing)) & (response > np.percentile(response, count_percentile))
+    smooth = (ndimage.minimum_filter(depth_m, 7) > 0) & (
+        ndimage.maximum_filter(depth_m, 7) - ndimage.minimum_filter(depth_m, 7) < 0.02
+    )
+    peaks = (response == ndimage.maximum_filter(response, spacing)) & (
+        response > np.percentile(response, count_percentile)
+    )
     rc = np.argwhere(peaks & smooth)
     h, w = gray.shape
     return rc[(rc[:, 0] > margin) & (rc[:, 0] < h - margin) & (rc[:, 1] > margin) & (rc[:, 1] < w - margin)]
@@ -102,8 +114,8 @@ def _reprojection_errors(gray, depth, poses, intr, a, b, patch=7, search=5):
         r = patch + search
         if not (r <= ui < gray[b].shape[1] - r and r <= vi < gray[b].shape[0] - r):
             continue
-        tpl = gray[a][v - patch:v + patch + 1, u - patch:u + patch + 1]
-        win = sliding_window_view(gray[b][vi - r:vi + r + 1, ui - r:ui + r + 1], tpl.shape)
+        tpl = gray[a][v - patch : v + patch + 1, u - patch : u + patch + 1]
+        win = sliding_window_view(gray[b][vi - r : vi + r + 1, ui - r : ui + r + 1], tpl.shape)
         t0 = tpl - tpl.mean()
         w0 = win - win.mean(axis=(2, 3), keepdims=True)
         ncc = (w0 * t0).sum(axis=(2, 3)) / np.sqrt((w0**2).sum(axis=(2, 3)) * (t0**2).sum() + 1e-9)
@@ -126,8 +138,6 @@ def test_static_points_reproject_across_frames_within_a_pixel():
     no match."""
     import imageio.v3 as iio
 
-    from mixray.sequence import TUM_INTRINSICS
-
     frames = load_tum_sequence(FR1)
     gray = [iio.imread(f.color_path).astype(np.float32).mean(-1) for f in frames]
     depth = [iio.imread(f.depth_path) / 5000.0 for f in frames]
@@ -138,32 +148,3 @@ def test_static_points_reproject_across_frames_within_a_pixel():
     assert np.median(np.concatenate(pairs)) < 1.0, [float(np.median(e)) for e in pairs]
     inverted = [np.linalg.inv(p) for p in poses]
     assert len(_reprojection_errors(gray, depth, inverted, intr, 0, 1)) < 0.2 * len(pairs[0])
-
-
-def test_fusion_fills_holes_and_smooths_normals_on_the_bundled_frames():
-    """TSDF fusion of the five frames, ray-cast at each pose: the map is hole-free (fused
-    surface, else the single-frame map), the fused depth agrees with the raw depth where both
-    exist (median within one 2 cm voxel), it covers raw holes that other frames saw
-    (measured 22-55 % of them; the mesh misses 11-20 % of the image, mostly far floor and
-    thin objects, where the single-frame map stays), and its normals are smoother than the
-    single-frame map's (window-consistency angle, fusion.normal_noise_deg: measured 0.8-0.9
-    against 4.1-4.5 degrees)."""
-    from mixray.capture import Capture, load_color, load_depth
-    from mixray.fusion import FusedMap
-    from mixray.sequence import TUM_INTRINSICS
-
-    frames = load_tum_sequence(FR1)
-    captures = [Capture(load_color(f.color_path), load_depth(f.depth_path, 5000.0), TUM_INTRINSICS["freiburg1"],
-                        f.cam_to_world) for f in frames]
-    fused = FusedMap()
-    for c in captures:
-        fused.integrate(c)
-    for c in captures:
-        surface, stats = fused.surface(c)
-        assert stats["final_hole_fraction"] == 0.0 and np.all(surface.depth_m > 0)
-        assert np.allclose(np.linalg.norm(surface.normal_cam, axis=-1), 1.0, atol=1e-4)
-        assert stats["raw_holes_filled_by_fusion"] > 0.1, stats
-        depth, _ = fused.raycast(c)
-        both = (depth > 0) & (c.depth_m > 0)
-        assert np.median(np.abs(depth[both] - c.depth_m[both])) < fused.settings.voxel_size_m
-        assert stats["normal_noise_deg_fused"] < stats["normal_noise_deg_single_frame"], stats

@@ -1,0 +1,254 @@
+"""Real geometry beyond the screen: the depth map as triangles cut at depth edges, and the
+dominant planes of the real-world map continued past the frame, ray traced by Mitsuba
+(Embree on a CPU, OptiX on a GPU) where the screen-space march cannot answer.
+
+Modes (``[render] real_geometry``):
+
+* ``"screen"``: the screen-space march alone (``RealWorldMap.march``), as in the paper;
+* ``"mesh"``: the depth mesh (and the planes) alone;
+* ``"hybrid"``: the march's hit is accepted; where it misses (the ray left the image, went
+  behind the camera, or passed behind the visible surfaces by more than their thickness),
+  the ray is traced against the depth mesh and the planes.
+
+Planes (``[render] extend_planes``) stand only for real geometry the camera did not see: a
+plane hit counts where it projects outside the image, behind the camera, or behind the
+visible surface at its pixel by more than the march's thickness; elsewhere the depth map
+answers. A plane's radiance is the mean of its visible part (camera image / exposure).
+A real hit's radiance is the camera image at the pixel the hit projects to where it lies on
+the visible surface, else its plane's mean.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .camera import backproject, transform_point
+
+REAL_GEOMETRY_MODES = ("screen", "mesh", "hybrid")
+
+
+@dataclass
+class GeometrySettings:
+    """Real geometry beyond the screen (``[render] real_geometry``, ``extend_planes``)."""
+
+    mode: str = "screen"
+    extend_planes: bool = False
+    max_edge_ratio: float = 0.05  # a triangle edge longer than this x its depth crosses a depth edge: cut
+    max_planes: int = 4
+    plane_distance_m: float = 0.015  # RANSAC inlier distance
+    plane_min_fraction: float = 0.08  # a plane holds at least this share of the pixels
+    plane_growth: float = 4.0  # a plane's visible rectangle, grown by this factor about its centre
+    min_distance_m: float = 0.03  # mesh hits nearer than this along the ray are the ray's own surface
+
+
+def depth_mesh_arrays(depth_m: np.ndarray, intr, cam_to_world: np.ndarray, max_edge_ratio: float):
+    """(world vertices V x 3 float32 in metres, one per pixel in row-major order; faces F x 3
+    uint32): the hole-free z-depth map as two triangles per pixel quad, without the triangles
+    whose longest edge exceeds ``max_edge_ratio`` x their nearest depth (depth edges)."""
+    h, w = depth_m.shape
+    p = backproject(depth_m, intr).reshape(-1, 3) @ cam_to_world[:3, :3].T + cam_to_world[:3, 3]
+    idx = np.arange(h * w).reshape(h, w)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
+    edges = np.stack([np.linalg.norm(p[faces[:, i]] - p[faces[:, (i + 1) % 3]], axis=1) for i in range(3)])
+    faces = faces[edges.max(axis=0) < max_edge_ratio * depth_m.ravel()[faces].min(axis=1)]
+    return p.astype(np.float32), faces.astype(np.uint32)
+
+
+def mitsuba_mesh(name: str, vertices: np.ndarray, faces: np.ndarray):
+    """A Mitsuba triangle mesh of ``vertices`` (V x 3, metres) and ``faces`` (F x 3)."""
+    mesh = mi.Mesh(name, len(vertices), len(faces), has_vertex_normals=False, has_vertex_texcoords=False)
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = mi.Float(np.ascontiguousarray(vertices, np.float32).ravel())
+    params["faces"] = mi.UInt32(np.ascontiguousarray(faces, np.uint32).ravel())
+    params.update()
+    return mesh
+
+
+@dataclass
+class Plane:
+    """A dominant real plane: unit ``normal`` (world, towards the camera), its rectangle's
+    ``centre`` (world metres), in-plane unit ``axes`` (2 x 3) and ``half_extent`` (2,
+    metres, grown), and the mean ``radiance`` (env units) of its visible part."""
+
+    normal: np.ndarray
+    centre: np.ndarray
+    axes: np.ndarray
+    half_extent: np.ndarray
+    radiance: np.ndarray
+    inlier_fraction: float
+
+    def to_world(self) -> np.ndarray:
+        """Mitsuba ``rectangle`` to_world: local [-1, 1]^2 x {0}, normal +z, onto the plane."""
+        m = np.eye(4)
+        m[:3, 0] = self.axes[0] * self.half_extent[0]
+        m[:3, 1] = self.axes[1] * self.half_extent[1]
+        m[:3, 2] = self.normal
+        m[:3, 3] = self.centre
+        return m
+
+
+def dominant_planes(
+    points_world: np.ndarray, radiance: np.ndarray, camera_pos: np.ndarray, settings: GeometrySettings, seed: int = 0
+) -> list[Plane]:
+    """Up to ``settings.max_planes`` planes found one after the other by RANSAC (Open3D's
+    ``segment_plane``, seeded) among ``points_world`` (N x 3, metres; ``radiance`` N x 3,
+    env units), each holding at least ``plane_min_fraction`` of the points; each plane's
+    rectangle spans its inliers along their principal axes (1st to 99th percentile), grown by
+    ``plane_growth`` about its centre."""
+    import open3d as o3d
+
+    o3d.utility.random.seed(seed)
+    remaining = np.arange(len(points_world))
+    planes = []
+    while len(planes) < settings.max_planes and len(remaining) >= settings.plane_min_fraction * len(points_world):
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_world[remaining].astype(np.float64)))
+        model, inliers = cloud.segment_plane(settings.plane_distance_m, 3, 500)
+        if len(inliers) < settings.plane_min_fraction * len(points_world):
+            break
+        chosen = remaining[np.asarray(inliers)]
+        scale = np.linalg.norm(model[:3])
+        normal, offset = np.asarray(model[:3], float) / scale, float(model[3]) / scale  # p . n + offset = 0
+        pts = points_world[chosen]
+        in_plane = pts - np.outer(pts @ normal + offset, normal)
+        if np.dot(camera_pos - in_plane.mean(axis=0), normal) < 0:
+            normal = -normal
+        mean = in_plane.mean(axis=0)
+        _, _, vt = np.linalg.svd(in_plane - mean, full_matrices=False)
+        axes = np.stack([vt[0], np.cross(normal, vt[0])])
+        coords = (in_plane - mean) @ axes.T
+        lo, hi = np.percentile(coords, 1, axis=0), np.percentile(coords, 99, axis=0)  # stray inliers ignored
+        centre = mean + ((lo + hi) / 2) @ axes
+        planes.append(
+            Plane(
+                normal,
+                centre,
+                axes,
+                (hi - lo) / 2 * settings.plane_growth,
+                radiance[chosen].mean(axis=0),
+                len(chosen) / len(points_world),
+            )
+        )
+        remaining = np.setdiff1d(remaining, chosen, assume_unique=True)
+    return planes
+
+
+class RealGeometry:
+    """The real world as Mitsuba shapes, the depth mesh and the extended planes (each their
+    own Mitsuba scene), and how a ray that meets them is answered (distance, radiance)."""
+
+    def __init__(self, realmap, cam_radiance, radiance_np: np.ndarray, settings: GeometrySettings):
+        """``realmap``: the frame's ``RealWorldMap``; ``cam_radiance``: its pixels' radiance
+        (mi.Color3f, env units) and ``radiance_np`` the same as H x W x 3 NumPy."""
+        self.realmap, self.cam_radiance, self.settings = realmap, cam_radiance, settings
+        self.mesh_scene = None
+        if settings.mode in ("mesh", "hybrid"):
+            vertices, faces = depth_mesh_arrays(
+                realmap.depth_filled_m, realmap.intr, realmap.cam_to_world, settings.max_edge_ratio
+            )
+            self.mesh_scene = mi.load_dict({"type": "scene", "depth_mesh": mitsuba_mesh("depth_mesh", vertices, faces)})
+        self.planes = []
+        if settings.extend_planes:
+            step = 4  # every 4th pixel per axis: enough points for RANSAC, a sixteenth of the work
+            p = backproject(realmap.depth_filled_m, realmap.intr)[::step, ::step].reshape(-1, 3)
+            p = p @ realmap.cam_to_world[:3, :3].T + realmap.cam_to_world[:3, 3]
+            self.planes = dominant_planes(
+                p, radiance_np[::step, ::step].reshape(-1, 3), realmap.cam_to_world[:3, 3], settings
+            )
+        self.plane_scene = None
+        if self.planes:
+            quads = [
+                mi.load_dict({"type": "rectangle", "to_world": mi.ScalarTransform4f(pl.to_world().tolist())})
+                for pl in self.planes
+            ]
+            self.plane_scene = mi.load_dict({"type": "scene", **{f"plane_{i}": q for i, q in enumerate(quads)}})
+            ids = [int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(q))[0]) for q in quads]
+            lut = np.zeros(max(ids) + 1, np.uint32)  # Mitsuba shape id -> plane index
+            lut[ids] = np.arange(len(quads))
+            self._plane_of_shape = mi.UInt32(lut)
+            table = np.array([[*pl.radiance, *pl.normal, -pl.normal @ pl.centre] for pl in self.planes], np.float32)
+            self._plane_radiance = mi.Color3f(*(mi.Float(table[:, c]) for c in range(3)))
+            self._plane_normal = mi.Vector3f(*(mi.Float(table[:, c]) for c in range(3, 6)))
+            self._plane_offset = mi.Float(table[:, 6])
+
+    def trace(self, origin, direction, active):
+        """(hit, distance in metres or +inf, radiance towards the origin in env units) of
+        world rays: the depth mesh (hits nearer than ``min_distance_m`` skipped: the ray's
+        own surface), then, for the rays it lets through, the planes."""
+        hit, t, radiance = mi.Bool(False), mi.Float(dr.inf), mi.Color3f(0.0)
+        if self.mesh_scene is not None:
+            t0 = self.settings.min_distance_m
+            si = self.mesh_scene.ray_intersect(mi.Ray3f(origin + direction * t0, direction), active=active)
+            hit = active & si.is_valid()
+            pixel, inside, _ = self._pixel(si.p, hit)
+            t = dr.select(hit, si.t + t0, dr.inf)
+            radiance = dr.gather(mi.Color3f, self.cam_radiance, pixel, hit & inside)  # the mesh is the visible surface
+        if self.plane_scene is not None:
+            p_hit, p_t, p_radiance = self._trace_planes(origin, direction, active & ~hit)
+            hit, t, radiance = hit | p_hit, dr.select(hit, t, p_t), dr.select(hit, radiance, p_radiance)
+        return hit, t, dr.select(hit, radiance, 0.0)
+
+    def _pixel(self, p_world, active):
+        """(nearest pixel, whether inside the image, whether on or in front of the visible
+        surface there) of world points."""
+        rm = self.realmap
+        p = transform_point(rm.world_to_cam, p_world)
+        u, v = rm.intr.project(p.x, p.y, p.z)
+        pixel, inside = rm.pixel_index(u, v, active & (p.z > rm.settings.near_m))
+        z_far = dr.gather(mi.Float, rm.z_far, pixel, inside)
+        return pixel, inside, inside & (p.z <= z_far + rm.settings.thickness_m)
+
+    def _trace_planes(self, origin, direction, active):
+        """The planes' answer: the nearest hit of a plane that stands for unseen geometry
+        (one that does not project onto or in front of the visible surface) and that the
+        ray does not leave (an origin within twice the RANSAC distance of it: the fit's own
+        points); a rejected hit lets the ray go on, once per plane."""
+        hit, t, radiance = mi.Bool(False), mi.Float(dr.inf), mi.Color3f(0.0)
+        start, going = mi.Float(0.0), mi.Bool(active)
+        for _ in self.planes:
+            si = self.plane_scene.ray_intersect(mi.Ray3f(origin + direction * start, direction), active=going)
+            found = going & si.is_valid()
+            plane = dr.gather(mi.UInt32, self._plane_of_shape, dr.reinterpret_array(mi.UInt32, si.shape), found)
+            _, _, seen = self._pixel(si.p, found)
+            height = dr.dot(dr.gather(mi.Vector3f, self._plane_normal, plane, found), origin)
+            own = (
+                dr.abs(height + dr.gather(mi.Float, self._plane_offset, plane, found))
+                < 2.0 * self.settings.plane_distance_m
+            )
+            accept = found & ~seen & ~own
+            t = dr.select(accept, start + si.t, t)
+            radiance = dr.select(accept, dr.gather(mi.Color3f, self._plane_radiance, plane, accept), radiance)
+            hit |= accept
+            going = found & ~accept
+            start = dr.select(going, start + si.t + 1e-4, start)
+        return hit, t, radiance
+
+
+class RealWorld:
+    """How the tracer meets the real world: the screen-space march, the real shapes, or the
+    march with the shapes where it misses (``GeometrySettings.mode``)."""
+
+    def __init__(self, realmap, cam_radiance, geometry: RealGeometry | None):
+        self.realmap, self.cam_radiance, self.geometry = realmap, cam_radiance, geometry
+        self.mode = "screen" if geometry is None else geometry.settings.mode
+
+    def occlusion(self, origin, direction, active):
+        """(hit, distance in metres or +inf) of world rays against the real world."""
+        return self.trace(origin, direction, active)[:2]
+
+    def trace(self, origin, direction, active):
+        """(hit, distance in metres or +inf, radiance in env units) of world rays (Algorithm 1's
+        trace_ss_sray / trace_ss_iray in the "screen" mode); where the march runs and there
+        are real shapes (hybrid, or planes), they answer the rays the march misses."""
+        if self.mode == "mesh":
+            return self.geometry.trace(origin, direction, active)
+        hit, t, pixel = self.realmap.march(origin, direction, active)
+        radiance = dr.gather(mi.Color3f, self.cam_radiance, pixel, hit)
+        if self.geometry is None:
+            return hit, t, radiance
+        g_hit, g_t, g_radiance = self.geometry.trace(origin, direction, active & ~hit)
+        return hit | g_hit, dr.select(hit, t, g_t), dr.select(hit, radiance, g_radiance)

@@ -1,0 +1,34 @@
+"""mixray eval (eval.accuracy): the equal-quality fit and the ground-truth data check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mixray import InputError
+from mixray.eval.accuracy import scene_folder, time_to_reach
+
+from ..helpers import REPO
+
+
+def test_time_to_reach_follows_the_power_law():
+    """On an exact 1/sqrt(t) curve the fit extrapolates exactly; a target on the curve is
+    read off the measured points."""
+    curve = [{"spp": s, "time_s": 0.01 * s, "rmse": 0.5 / np.sqrt(0.01 * s)} for s in (1, 2, 4, 8, 16, 32)]
+    t, extrapolated = time_to_reach(curve, 0.5 / np.sqrt(10.0))
+    assert extrapolated and t == pytest.approx(10.0, rel=1e-6)
+    t, extrapolated = time_to_reach(curve, curve[3]["rmse"])
+    assert not extrapolated and t == pytest.approx(curve[3]["time_s"])
+
+
+def test_scene_folder_checks_its_files_first(tmp_path):
+    """scene_folder names the first missing file of a ground-truth scene and the --data
+    option, before any work; the repository's scenes pass."""
+    with pytest.raises(InputError) as err:
+        scene_folder(str(tmp_path), "desk")
+    assert err.value.file == str(tmp_path / "desk" / "scene.toml") and err.value.field == "--data"
+    (tmp_path / "desk").mkdir()
+    (tmp_path / "desk" / "scene.toml").write_text("")
+    with pytest.raises(InputError, match="groundtruth.exr"):
+        scene_folder(str(tmp_path), "desk")
+    assert scene_folder(f"{REPO}/examples/groundtruth", "desk").endswith("desk")

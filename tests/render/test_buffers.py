@@ -1,0 +1,104 @@
+"""The buffer registry (render.buffers): one list of buffers that the tracer fills and every
+stage reads; the object_id buffer."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from mixray import Renderer
+from mixray.eval.synthetic import plane_capture
+from mixray.io.scene_file import Scene
+from mixray.render.buffers import REGISTRY, SPECS, Buffers
+from mixray.render.camera import Intrinsics
+from mixray.render.environment import constant_environment
+from mixray.render.filtering.plan import AOV_BUFFERS, BUFFER_BANDS, SUN_BUFFERS, SURFACE_BUFFERS
+from mixray.render.tracer import TraceSettings
+from mixray.render.virtual import Material
+
+from ..helpers import rectangle
+
+W, H = 40, 30
+INTR = Intrinsics(40.0, 40.0, 19.5, 14.5)
+
+
+def test_every_buffers_field_has_one_spec_and_every_spec_is_complete():
+    """Buffers' fields are the registry's names, in its order, each once; every spec says
+    its units and meaning, has 1 or 3 channels and a NumPy dtype; a filtered one (band set)
+    names its band model, an existing slope buffer and a surface kind; the filter's plan
+    and the sun parts name only registered buffers."""
+    names = [f.name for f in dataclasses.fields(Buffers)]
+    assert names == [spec.name for spec in REGISTRY] and len(set(names)) == len(names) == len(SPECS)
+    for spec in REGISTRY:
+        assert spec.units and spec.meaning, spec.name
+        assert spec.channels in (1, 3) and np.dtype(spec.dtype), spec.name
+        if spec.band is not None:
+            assert spec.band in ("direct", "indirect", "glossy") and spec.kind in ("real", "virtual"), spec.name
+            assert spec.slope in SPECS and SPECS[spec.slope].channels == 1, spec.name
+    used = {*BUFFER_BANDS, *AOV_BUFFERS, *SURFACE_BUFFERS, *SUN_BUFFERS, *SUN_BUFFERS.values()}
+    assert used <= set(SPECS), used - set(SPECS)
+    assert SPECS["object_id"].dtype == "uint32" and "coverage" not in SPECS
+
+
+def _render(environment, objects):
+    capture = plane_capture([0, 0, 3.0], [0, 0, -1], INTR, W, H)
+    return (
+        Renderer(Scene(capture, environment, objects, TraceSettings(aa=4, secondary=2)))
+        .render(seed=2, filtered=False)
+        .buffers
+    )
+
+
+def _check_filled(buffers: Buffers, optional_present: bool):
+    h, w = buffers.M.shape
+    for spec in REGISTRY:
+        value = getattr(buffers, spec.name)
+        if spec.optional and not optional_present:
+            assert value is None, spec.name
+            continue
+        assert value is not None, spec.name
+        assert value.shape == ((h, w) if spec.channels == 1 else (h, w, 3)), spec.name
+        assert value.dtype == np.dtype(spec.dtype), spec.name
+        floats = value.astype(np.float64)
+        assert np.all(np.isfinite(floats) | spec.name.startswith("dist_")), spec.name  # dist: inf = no hit
+
+
+def test_the_tracer_fills_every_buffer_of_the_registry(sunny_floor):
+    """A traced frame (a glossy and a diffuse object over a real plane) holds every
+    non-optional buffer, of its registry shape (H x W, or H x W x 3) and dtype, finite but
+    for the hit distances (inf: no hit), and none of the optional ones (the sun's parts: this
+    map has no sun); a frame under a sun (conftest's sunny floor) holds those too. as_dict
+    drops only the absent ones. The glossy object's pixels, and only they, reflect a lobe."""
+    objects = [
+        rectangle([-0.3, 0.0, 1.5], (0.2, 0.2), rotate=(0, 180, 0)),
+        rectangle([0.3, 0.0, 1.5], (0.2, 0.2), rotate=(0, 180, 0)),
+    ]
+    objects[1].material = Material(type="phong", albedo=(0.2, 0.2, 0.2), exponent=16.0, specular=(0.5, 0.5, 0.5))
+    b = _render(constant_environment(), objects)
+    _check_filled(b, optional_present=False)
+    assert set(b.as_dict()) == {s.name for s in REGISTRY if not s.optional}
+    assert np.any(b.L_glossy[b.object_id == 2] > 0) and not np.any(b.L_glossy[b.object_id == 1])
+    sunny = sunny_floor[1].buffers
+    _check_filled(sunny, optional_present=True)
+    assert set(sunny.as_dict()) == set(SPECS)
+
+
+def test_object_id_is_zero_on_real_pixels_and_names_the_object_elsewhere():
+    """object_id is 1 + the index of the virtual object a pixel's primary samples see, 0
+    where they all see the real surface: with one quad, 1 exactly on the pixels whose
+    samples all see it (M = 0), 0 where M = 1, and 1 at its silhouette too (some sample
+    saw it); a second quad beside it gets 2 (the lookup from Mitsuba's shapes to the
+    objects' order)."""
+    quad = rectangle([0.0, 0.0, 1.5], (0.3, 0.2), rotate=(0, 180, 0))
+    b = _render(constant_environment(), [quad])
+    assert b.object_id.dtype == np.uint32
+    assert np.all(b.object_id[b.M == 1] == 0)
+    assert np.all(b.object_id[b.M < 1] == 1)
+    assert (b.M == 0).sum() > 100 and ((b.M > 0) & (b.M < 1)).any()
+    right = rectangle([0.4, 0.0, 1.5], (0.05, 0.05), rotate=(0, 180, 0))
+    b2 = _render(constant_environment(), [quad, right])
+    assert set(np.unique(b2.object_id)) == {0, 1, 2}
+    u_right = int(round(INTR.fx * 0.4 / 1.5 + INTR.cx))
+    assert b2.object_id[int(round(INTR.cy)), u_right] == 2
+    assert b2.object_id[int(round(INTR.cy)), int(round(INTR.cx))] == 1
