@@ -197,6 +197,12 @@ def eval_truth(
     scenes: str = typer.Option("desk,outdoor,curved", help="Comma-separated ground-truth scenes."),
     repeats: int = typer.Option(3, min=1, help="Warm repeats per timing (the median is reported)."),
     max_spp: int = typer.Option(1024, min=1, help="Largest spp of the path-tracing convergence curve."),
+    real_geometry: str = typer.Option(
+        "screen,hybrid+planes",
+        "--real-geometry",
+        help="Comma-separated real-geometry modes to compare: screen, mesh, hybrid, each optionally +planes; "
+        "the first is the record's main mode.",
+    ),
     data: Path = typer.Option(
         Path("examples/groundtruth"),
         "--data",
@@ -214,7 +220,7 @@ def eval_truth(
 
     from . import backend
     from .errors import InputError
-    from .eval.accuracy import evaluate, plot_scene, scene_folder, write_report
+    from .eval.accuracy import evaluate, parse_modes, plot_scene, scene_folder, write_report
     from .eval.groundtruth import SCENES
 
     backend.use("cpu")
@@ -226,15 +232,26 @@ def eval_truth(
         folders = {n: scene_folder(str(data), n) for n in names}
     except InputError as exc:
         _fail(str(exc))
+    try:
+        modes = parse_modes(real_geometry)
+    except ValueError as exc:
+        _fail(f"--real-geometry: {exc}")
     report.mkdir(parents=True, exist_ok=True)
     results = {}
     bar = tqdm(names, desc="scenes", unit="scene", file=sys.stderr, disable=None)
     for name in bar:
-        results[name] = evaluate(name, folders[name], repeats, max_spp, bar.set_description)
+        results[name] = evaluate(name, folders[name], repeats, max_spp, bar.set_description, modes)
         plot_scene(name, results[name], str(report))
     machine = f"{os.cpu_count()} CPU cores, Dr.Jit {backend.VARIANTS['cpu']}"
     write_report(results, str(report), machine)
-    out = {"machine": machine, "scenes": {n: {k: v for k, v in r.items() if k != "images"} for n, r in results.items()}}
+    out = {
+        "machine": machine,
+        # One record per scene and real-geometry mode (protocol: the distant environment map).
+        "results": [
+            {"scene": n, "protocol": "distant", **m} for n, r in results.items() for m in r["by_mode"].values()
+        ],
+        "scenes": {n: {k: v for k, v in r.items() if k != "images"} for n, r in results.items()},
+    }
     write_json(json_path, out)
     typer.echo(
         json.dumps(

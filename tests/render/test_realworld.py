@@ -95,13 +95,6 @@ def test_single_frame_map_of_a_plane_keeps_its_normal_and_depth():
     assert angle_deg(world, np.array([0.0, -1.0, 0.0]))[inner].max() < 0.5
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="render/realworld.py bilateral_depth pads with mode='edge': a slanted "
-    "plane's border pixels average a flat ledge (normals off by up to 12 degrees within 4 px of "
-    "the border); odd reflection (np.pad(..., mode='reflect', reflect_type='odd')) continues a "
-    "plane exactly and keeps every pixel within 0.25 degrees",
-)
 def test_single_frame_normals_of_a_plane_hold_up_to_the_border():
     """The same as above on every pixel, the border included: 0.5 degrees."""
     n = tilted_normal(35, 20)
@@ -223,13 +216,6 @@ def test_march_against_a_slanted_plane_hits_behind_it_within_the_refinement_erro
     assert np.median(late / (t_b - t_a)[hit]) < 0.25  # the refinement does better than the bracket
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="render/realworld.py RealWorldMap._march_steps: the hit window is "
-    "thickness + the ray's own depth change over the step, but on a slanted surface the surface's "
-    "depth at the step's projection changes too, so a crossing step lands behind it by more than "
-    "the window and is taken for passing behind an object (18 % of these rays miss)",
-)
 def test_march_catches_every_step_that_crosses_a_slanted_floor():
     """Rays from 0.2 m above a real floor seen 50 degrees down, cosine-distributed over the
     downward half: every ray whose steps reach the floor (by the march's own surface model,

@@ -23,6 +23,7 @@ from __future__ import annotations
 import os
 import statistics
 import time
+from dataclasses import replace
 
 import drjit as dr
 import mitsuba as mi
@@ -34,6 +35,7 @@ from ..io.images import linear_to_srgb, read_exr
 from ..io.scene_file import load_scene
 from ..render.composite import composite
 from ..render.pipeline import Renderer
+from ..render.realgeometry import REAL_GEOMETRY_MODES, GeometrySettings
 from ..timing import warm_times
 from . import groundtruth
 from .filter_quality import mean_frames, rmse
@@ -142,28 +144,71 @@ def occlusion_agreement(renderer: Renderer, gt, buffers: dict, rays_per_pixel: i
     return {
         "rays": int(len(pos)),
         "true_occluded": float(true_hit.mean()),
-        "screen_space_occluded": float(ss_hit.mean()),
+        "mixray_occluded": float(ss_hit.mean()),
         "missed_occluders": float((true_hit & ~ss_hit).mean()),
         "false_occluders": float((ss_hit & ~true_hit).mean()),
     }
 
 
-def evaluate(name: str, folder: str, repeats: int = 3, max_spp: int = 1024, progress=None) -> dict:
+def mode_label(geometry: GeometrySettings) -> str:
+    """``screen``, ``hybrid``, ``hybrid+planes``, ...: a real-geometry mode as --real-geometry names it."""
+    return geometry.mode + ("+planes" if geometry.extend_planes else "")
+
+
+def parse_modes(text: str) -> list[GeometrySettings]:
+    """``screen,hybrid+planes`` -> the GeometrySettings of each; ValueError naming a bad one."""
+    modes = []
+    for part in (p.strip() for p in text.split(",") if p.strip()):
+        mode, _, planes = part.partition("+")
+        if mode not in REAL_GEOMETRY_MODES or planes not in ("", "planes"):
+            raise ValueError(f"unknown mode {part!r}: use one of {list(REAL_GEOMETRY_MODES)}, each optionally +planes")
+        modes.append(GeometrySettings(mode=mode, extend_planes=bool(planes)))
+    if not modes:
+        raise ValueError("no mode given")
+    return modes
+
+
+def _mixray_runs(renderer: Renderer, repeats: int) -> dict:
+    """mixray's images of one scene and mode: filtered and unfiltered 16 spp (seed 1) and the
+    converged buffers (64 frames), with their warm times (s)."""
+    t_ours, frame = _warm_time(lambda: renderer.render(seed=1, filtered=True), repeats)
+    t_unf, _ = _warm_time(lambda: renderer.render(seed=1, filtered=False), repeats)
+    t0 = time.perf_counter()
+    converged, converged_buf = mean_frames(renderer, range(100, 164))
+    return {
+        "frame": frame,
+        "t_ours": t_ours,
+        "t_unf": t_unf,
+        "converged": converged,
+        "converged_buf": converged_buf,
+        "t_1024": time.perf_counter() - t0,
+        "unfiltered": composite(frame.buffers, renderer.scene.capture.color, frame.exposure)[0],
+    }
+
+
+def evaluate(
+    name: str,
+    folder: str,
+    repeats: int = 3,
+    max_spp: int = 1024,
+    progress=None,
+    modes: list[GeometrySettings] | None = None,
+) -> dict:
+    """The scene's record (module docstring) for the first of ``modes`` (default: the
+    scene's own real-geometry mode), and in ``by_mode`` a summary for each mode."""
     say = progress or (lambda _msg: None)
     scene = load_scene(os.path.join(folder, "scene.toml"))
     t = read_exr(os.path.join(folder, "groundtruth.exr"))
     truth = np.stack([t[c] for c in "RGB"], -1)
     white = float(np.percentile(truth, 99.5))
-    renderer = Renderer(scene)
-
-    say(f"{name}: mixray 16 spp")
-    t_ours, frame = _warm_time(lambda: renderer.render(seed=1, filtered=True), repeats)
-    unfiltered = composite(frame.buffers, scene.capture.color, frame.exposure)[0]
-    t_unf, _ = _warm_time(lambda: renderer.render(seed=1, filtered=False), repeats)
-    say(f"{name}: mixray 1024 spp")
-    t0 = time.perf_counter()
-    converged, converged_buf = mean_frames(renderer, range(100, 164))
-    t_1024 = time.perf_counter() - t0
+    modes = modes or [scene.geometry]
+    runs = {}
+    for geometry in modes:
+        say(f"{name}: mixray 16 and 1024 spp, {mode_label(geometry)}")
+        renderer = Renderer(replace(scene, geometry=geometry))
+        runs[mode_label(geometry)] = (renderer, _mixray_runs(renderer, repeats))
+    renderer, ours = next(iter(runs.values()))
+    frame, t_ours, converged, converged_buf = ours["frame"], ours["t_ours"], ours["converged"], ours["converged_buf"]
 
     say(f"{name}: Mitsuba path tracing, convergence curve")
     mts = groundtruth.mitsuba_scene(groundtruth.SCENES[name], scene.environment, scene.objects)
@@ -178,15 +223,15 @@ def evaluate(name: str, folder: str, repeats: int = 3, max_spp: int = 1024, prog
     images = {
         "groundtruth": truth,
         "mixray_filtered16": frame.composite,
-        "mixray_unfiltered16": unfiltered,
+        "mixray_unfiltered16": ours["unfiltered"],
         "mixray_unfiltered1024": converged,
         "path_equal_time": path_img,
         "path_equal_time_oidn": oidn_img,
     }
     times = {
         "mixray_filtered16": t_ours,
-        "mixray_unfiltered16": t_unf,
-        "mixray_unfiltered1024": t_1024,
+        "mixray_unfiltered16": ours["t_unf"],
+        "mixray_unfiltered1024": ours["t_1024"],
         "path_equal_time": equal["time_s"],
         "path_equal_time_oidn": equal["time_s"] + t_oidn,
     }
@@ -211,8 +256,24 @@ def evaluate(name: str, folder: str, repeats: int = 3, max_spp: int = 1024, prog
     }
     # Even a perfect filter leaves the method error: the speed-up it would allow.
     t_method, _ = time_to_reach(curve, rmse(converged, truth))
+    by_mode = {}
+    for label, (r, run) in runs.items():
+        occlusion = occlusion_agreement(r, groundtruth.SCENES[name], run["frame"].buffers)
+        by_mode[label] = {
+            "real_geometry": r.scene.geometry.mode,
+            "extend_planes": r.scene.geometry.extend_planes,
+            "rmse_filtered16": rmse(run["frame"].composite, truth),
+            "method_error_rmse": rmse(run["converged"], truth),
+            "filter_error_rmse": rmse(run["frame"].composite, run["converged"]),
+            "missed_occluders": occlusion["missed_occluders"],
+            "false_occluders": occlusion["false_occluders"],
+            "frame_s_median": run["t_ours"],
+            "equal_quality_speedup": time_to_reach(curve, rmse(run["frame"].composite, truth))[0] / run["t_ours"],
+        }
     return {
         "methods": methods,
+        "real_geometry": mode_label(modes[0]),
+        "by_mode": by_mode,
         "speedup_if_filter_error_were_zero": t_method / t_ours,
         "occlusion_from_virtual_surfaces": occlusion_agreement(renderer, groundtruth.SCENES[name], frame.buffers),
         "equal_quality_speedup": t_needed / t_ours,
@@ -309,12 +370,24 @@ def write_report(results: dict, out_dir: str, machine: str) -> str:
                 f"| {k} | {v['fraction']:.1%} | {v['rmse'] if v['rmse'] is None else round(v['rmse'], 4)} | "
                 f"{v['share_of_squared_error']:.1%} |"
             )
+        lines += [
+            "",
+            "| real geometry | RMSE filtered 16 | method error | filter error | missed occluders | false occluders "
+            "| frame (s) | equal-quality speed-up |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for label, m in r["by_mode"].items():
+            lines.append(
+                f"| {label} | {m['rmse_filtered16']:.4f} | {m['method_error_rmse']:.4f} | {m['filter_error_rmse']:.4f} "
+                f"| {m['missed_occluders']:.1%} | {m['false_occluders']:.1%} | {m['frame_s_median']:.3f} "
+                f"| {m['equal_quality_speedup']:.1f}x |"
+            )
         occ = r["occlusion_from_virtual_surfaces"]
         if occ["rays"]:
             lines += [
                 "",
-                f"Rays from virtual surfaces: truly occluded {occ['true_occluded']:.1%}, occluded in "
-                f"screen space {occ['screen_space_occluded']:.1%}; missed occluders "
+                f"Rays from virtual surfaces: truly occluded {occ['true_occluded']:.1%}, occluded for "
+                f"mixray ({r['real_geometry']}) {occ['mixray_occluded']:.1%}; missed occluders "
                 f"{occ['missed_occluders']:.1%}, false occluders {occ['false_occluders']:.1%}.",
             ]
         lines += ["", f"![{name}]({name}_images.png)", "", f"![{name} error vs time]({name}_error_vs_time.png)", ""]

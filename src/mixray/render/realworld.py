@@ -50,7 +50,8 @@ def bilateral_depth(
     depth_m: np.ndarray, radius: int = BILATERAL_RADIUS_PX, sigma_px: float = BILATERAL_SIGMA_PX
 ) -> np.ndarray:
     """Edge-preserving smoothing of a hole-free depth map (vectorised over window offsets)."""
-    pad = np.pad(depth_m, radius, mode="edge")
+    # Odd reflection continues a plane across the border exactly (edge padding would add a ledge).
+    pad = np.pad(depth_m, radius, mode="reflect", reflect_type="odd")
     h, w = depth_m.shape
     inv_two_var_r = 1.0 / (2.0 * depth_noise_sigma(depth_m) ** 2)
     num = np.zeros_like(depth_m)
@@ -64,20 +65,23 @@ def bilateral_depth(
     return (num / den).astype(np.float32)
 
 
-def pixel_depth_slack(depth_m: np.ndarray) -> np.ndarray:
-    """How far (metres) the surface inside a pixel can lie behind the pixel-centre depth.
-
-    Half the depth change to the neighbours on each axis, taking the smaller of the two
-    one-sided differences so that a depth edge (where one side jumps) adds nothing.
-    """
+def depth_gradients(depth_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, |dz| (metres per pixel) to the neighbours along each image axis (columns,
+    rows), the smaller of the two one-sided differences, so that a depth edge (where one
+    side jumps) does not count; at the image border, the one neighbour's."""
 
     def smaller_one_sided(axis):
         step = np.abs(np.diff(depth_m, axis=axis))
         inf = np.full_like(np.take(step, [0], axis=axis), np.inf)
-        # Image borders have one neighbour only on that axis: use it.
         return np.minimum(np.concatenate([step, inf], axis=axis), np.concatenate([inf, step], axis=axis))
 
-    gx, gy = smaller_one_sided(1), smaller_one_sided(0)
+    return smaller_one_sided(1), smaller_one_sided(0)
+
+
+def pixel_depth_slack(depth_m: np.ndarray) -> np.ndarray:
+    """How far (metres) the surface inside a pixel can lie behind the pixel-centre depth:
+    half its depth change to the neighbours (``depth_gradients``) plus 0.1 % of z."""
+    gx, gy = depth_gradients(depth_m)
     return (np.minimum(0.5 * (gx + gy), MAX_PIXEL_SLACK_M) + 1e-3 * depth_m).astype(np.float32)
 
 
@@ -162,6 +166,8 @@ class RealWorldMap:
         self.normal_cam = surface.normal_cam.astype(np.float32)
         self.z = mi.Float(self.depth_filled_m.ravel())
         self.z_far = mi.Float((self.depth_filled_m + pixel_depth_slack(self.depth_filled_m)).ravel())
+        gradient = np.minimum(np.stack(depth_gradients(self.depth_filled_m), -1), MAX_PIXEL_SLACK_M)
+        self.gradient = mi.Vector2f(*(mi.Float(gradient[..., k].astype(np.float32).ravel()) for k in range(2)))
         n = self.normal_cam.reshape(-1, 3)
         self.normal_world = rotate(
             self.cam_to_world, mi.Vector3f(mi.Float(n[:, 0]), mi.Float(n[:, 1]), mi.Float(n[:, 2]))
@@ -170,7 +176,7 @@ class RealWorldMap:
         self.position_world = transform_point(
             self.cam_to_world, mi.Point3f(mi.Float(p[:, 0]), mi.Float(p[:, 1]), mi.Float(p[:, 2]))
         )
-        dr.eval(self.z, self.z_far, self.normal_world, self.position_world)
+        dr.eval(self.z, self.z_far, self.gradient, self.normal_world, self.position_world)
 
     def radiance_env_units(self, exposure: float):
         """L_cam / exposure per pixel: real (diffuse) surface radiance in environment units."""
@@ -201,32 +207,40 @@ class RealWorldMap:
         return t, origin + t * direction, n
 
     def _march_steps(self, o, d, state, max_steps: int):
-        """Advance the march state (i, t, dz_prev, dz, hit, going) until step ``max_steps``."""
+        """Advance the march state (i, t, dz_prev, dz, hit, going, uv_prev) until step ``max_steps``.
+
+        A step hits where its point lies behind the surface (``z_far``) by less than the
+        surface's thickness plus how far the step can have carried it there: the ray's own
+        depth change over the step and the surface's depth change under the step's image
+        displacement (``depth_gradients``), so that a step crossing a slanted surface counts."""
         s, intr = self.settings, self.intr
         step_fraction = 1.0 - 1.0 / s.growth  # step length / distance, geometric schedule
 
-        def cond(i, t, dz_prev, dz, hit, going):
+        def cond(i, t, dz_prev, dz, hit, going, uv_prev):
             return going & (i < max_steps)
 
-        def body(i, t, dz_prev, dz, hit, going):
+        def body(i, t, dz_prev, dz, hit, going, uv_prev):
             p = o + t * d
             u, v = intr.project_inv_z(p.x, p.y, dr.rcp(p.z))
             pixel, inside = self.pixel_index(u, v, p.z > s.near_m)
             dz_prev, dz = dz, p.z - dr.gather(mi.Float, self.z_far, pixel, inside)
-            hit = inside & (dz > 0) & (dz < s.thickness_m + dr.abs(d.z) * t * step_fraction)
+            g = dr.gather(mi.Vector2f, self.gradient, pixel, inside)
+            under_step = dr.abs(u - uv_prev.x) * g.x + dr.abs(v - uv_prev.y) * g.y
+            hit = inside & (dz > 0) & (dz < s.thickness_m + dr.abs(d.z) * t * step_fraction + under_step)
             going = inside & ~hit
-            return i + 1, dr.select(hit, t, t * s.growth), dz_prev, dz, hit, going
+            return i + 1, dr.select(hit, t, t * s.growth), dz_prev, dz, hit, going, mi.Point2f(u, v)
 
-        return dr.while_loop(state, cond, body, labels=("i", "t", "dz_prev", "dz", "hit", "going"))
+        return dr.while_loop(state, cond, body, labels=("i", "t", "dz_prev", "dz", "hit", "going", "uv_prev"))
 
     def march(self, origin_world, dir_world, active):
         """trace_ss_ray: (hit, distance t in metres or +inf, hit pixel index)."""
         s = self.settings
         o = transform_point(self.world_to_cam, origin_world)
         d = rotate(self.world_to_cam, dir_world)
-        state = (mi.UInt32(0), mi.Float(s.t_start_m), mi.Float(0.0), mi.Float(0.0), mi.Bool(False), mi.Bool(active))
+        uv = mi.Point2f(*self.intr.project(o.x, o.y, o.z))
+        state = (mi.UInt32(0), mi.Float(s.t_start_m), mi.Float(0.0), mi.Float(0.0), mi.Bool(False), mi.Bool(active), uv)
         state = self._march_steps(o, d, state, s.steps)
-        i, t, dz_prev, dz, hit, _ = state
+        i, t, dz_prev, dz, hit, _, _ = state
         # Refine linearly between the last point in front (dz_prev < 0) and the first behind.
         t_prev = t / s.growth
         crossed = hit & (dz_prev < 0) & (i > 1)

@@ -1,0 +1,120 @@
+"""Real geometry beyond the screen (render/realgeometry.py): the depth mesh, the extended
+planes and the modes that trace them."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from mixray import Renderer
+from mixray.eval.synthetic import plane_capture
+from mixray.io.scene_file import Scene
+from mixray.render.camera import Intrinsics
+from mixray.render.environment import constant_environment
+from mixray.render.realgeometry import GeometrySettings, depth_mesh_arrays
+from mixray.render.tracer import TraceSettings
+
+from ..helpers import FLOOR_Y, pitched_pose, sphere
+
+INTR = Intrinsics(60.0, 60.0, 39.5, 29.5)
+W, H = 80, 60
+
+
+def test_depth_mesh_is_cut_at_a_depth_step():
+    """Two fronto-parallel planes at 1 m and 2 m side by side: no triangle joins them (no
+    skin across the step), and every quad within one plane keeps both its triangles."""
+    depth = np.where(np.arange(W)[None, :] < W // 2, 1.0, 2.0).astype(np.float32) * np.ones((H, 1), np.float32)
+    vertices, faces = depth_mesh_arrays(depth, INTR, np.eye(4), max_edge_ratio=0.05)
+    z = vertices[:, 2][faces]
+    assert np.all(z.max(axis=1) - z.min(axis=1) < 1e-6)  # each triangle on one plane
+    assert len(faces) == 2 * (H - 1) * (W - 2)  # all quads but the column of quads across the step
+
+
+def render_sphere_over_floor(mode: str, planes: bool, seeds=range(4)):
+    """A grey virtual sphere floating above a real floor seen 50 degrees from above, under a
+    constant white sky: (the renderer, mean E_dir_v over the frames, the last frame)."""
+    capture = plane_capture([0, FLOOR_Y, 0], [0, -1, 0], INTR, W, H, cam_to_world=pitched_pose(50))
+    centre = capture.cam_to_world[:3, :3] @ np.array([0.0, 0.0, 1.2])
+    centre[1] = FLOOR_Y - 0.35  # 35 cm above the floor
+    ball = sphere(centre.tolist(), 0.12, albedo=(0.5, 0.5, 0.5))
+    scene = Scene(
+        capture,
+        constant_environment(),
+        [ball],
+        TraceSettings(aa=4, secondary=4),
+        geometry=GeometrySettings(mode=mode, extend_planes=planes),
+    )
+    renderer = Renderer(scene)
+    frames = [renderer.render(seed=s, filtered=False) for s in seeds]
+    return renderer, np.mean([f.buffers.E_dir_v[..., 1] for f in frames], axis=0), frames[-1]
+
+
+def rectangle_blocked_fraction(points, normals, plane, n_dirs=4096, seed=0):
+    """Per point, the cosine-weighted fraction of its hemisphere (about its normal) whose
+    rays hit ``plane``'s rectangle: the exact geometry, by stratified quadrature."""
+    rng = np.random.default_rng(seed)
+    k = int(np.sqrt(n_dirs))
+    u = (np.arange(k)[:, None] + rng.random((k, k))) / k
+    v = (np.arange(k)[None, :] + rng.random((k, k))) / k
+    r, phi = np.sqrt(u.ravel()), 2 * np.pi * v.ravel()
+    local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(1 - r * r, 0))], -1)
+    out = []
+    for p, n in zip(points, normals):
+        a = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+        a /= np.linalg.norm(a)
+        d = local @ np.stack([a, np.cross(n, a), n])
+        denom = d @ plane.normal
+        t = ((plane.centre - p) @ plane.normal) / np.where(np.abs(denom) > 1e-12, denom, np.nan)
+        q = p + t[:, None] * d - plane.centre
+        inside = (np.abs(q @ plane.axes[0]) <= plane.half_extent[0]) & (
+            np.abs(q @ plane.axes[1]) <= plane.half_extent[1]
+        )
+        out.append(np.mean((t > 0) & inside))
+    return np.array(out)
+
+
+def test_extended_floor_occludes_a_sphere_as_its_rectangle_says():
+    """With the floor continued beyond the frame (hybrid + planes), a sphere pixel's direct
+    irradiance under a constant sky L is pi L (1 - b), b the cosine-weighted share of its
+    hemisphere that meets the found plane's rectangle (quadrature of the exact geometry).
+    Tolerance: the estimator is pi L V per sample (V in {0, 1}); the mean over the sphere's
+    pixels' samples has relative standard error sqrt(b / ((1 - b) N)); 4 of them plus 1 %
+    for the quadrature and the pixels' mean positions. The screen-only mode, which misses
+    the floor outside the image, must come out brighter by more than that."""
+    renderer, e_dir_v, frame = render_sphere_over_floor("hybrid", True)
+    (plane,) = renderer.real_geometry.planes  # the floor, and nothing else
+    assert abs(plane.normal @ np.array([0.0, -1.0, 0.0])) > 0.999
+    b = frame.buffers
+    mask = b.M < 1e-6
+    blocked = rectangle_blocked_fraction(b.position_v[mask], b.normal_v[mask], plane)
+    expected = np.pi * (1 - blocked)
+    n_samples = 4 * 16 * mask.sum()
+    tolerance = 4 * np.sqrt(blocked.mean() / ((1 - blocked.mean()) * n_samples)) + 0.01
+    assert e_dir_v[mask].mean() / expected.mean() == pytest.approx(1.0, abs=tolerance)
+    assert blocked.mean() > 0.15  # the floor hides a real share of the visible sphere's sky
+    _, screen_e, _ = render_sphere_over_floor("screen", False)
+    assert screen_e[mask].mean() / expected.mean() > 1 + 2 * tolerance
+
+
+def test_default_mode_builds_no_geometry(floor_scene_parts):
+    """The default ("screen", no planes) traces the march alone: no real shapes are built."""
+    capture, _ = floor_scene_parts
+    renderer = Renderer(Scene(capture, constant_environment(), [], TraceSettings()))
+    assert renderer.real_geometry is None and renderer.real_world.mode == "screen"
+
+
+def test_planes_stand_only_for_unseen_geometry(floor_scene_parts):
+    """Rays from the visible floor itself never meet its own plane (origins on the plane's
+    inliers are its own points), so the bare floor's E_dir_r under a constant sky L stays pi
+    L with planes on: the mean over pixels within 4 standard errors of the table estimate."""
+    capture, _ = floor_scene_parts
+    scene = Scene(capture, constant_environment(), [], TraceSettings(), geometry=GeometrySettings("screen", True))
+    renderer = Renderer(scene)
+    assert len(renderer.real_geometry.planes) == 1
+    e = np.mean([renderer.render(seed=s, filtered=False).buffers.E_dir_r[..., 1] for s in range(2)], axis=0)
+    assert e.mean() == pytest.approx(np.pi, rel=0.01)
+    plain = Renderer(replace(scene, geometry=GeometrySettings()))
+    e_plain = np.mean([plain.render(seed=s, filtered=False).buffers.E_dir_r[..., 1] for s in range(2)], axis=0)
+    assert np.abs(e - e_plain).max() < 1e-6  # the plane blocked none of the floor's rays
