@@ -41,7 +41,7 @@ class GeometrySettings:
     max_planes: int = 4
     plane_distance_m: float = 0.015  # RANSAC inlier distance
     plane_min_fraction: float = 0.08  # a plane holds at least this share of the pixels
-    plane_growth: float = 4.0  # a plane's visible rectangle, grown to this factor where it leaves the image
+    plane_growth: float = 4.0  # a plane's visible rectangle, grown by this factor about its centre
     min_distance_m: float = 0.03  # mesh hits nearer than this along the ray are the ray's own surface
 
 
@@ -93,23 +93,13 @@ class Plane:
 
 
 def dominant_planes(
-    points_world: np.ndarray,
-    radiance: np.ndarray,
-    on_border: np.ndarray,
-    camera_pos: np.ndarray,
-    settings: GeometrySettings,
-    seed: int = 0,
+    points_world: np.ndarray, radiance: np.ndarray, camera_pos: np.ndarray, settings: GeometrySettings, seed: int = 0
 ) -> list[Plane]:
     """Up to ``settings.max_planes`` planes found one after the other by RANSAC (Open3D's
     ``segment_plane``, seeded) among ``points_world`` (N x 3, metres; ``radiance`` N x 3,
-    env units; ``on_border``: whether each point's pixel lies on the image's border), each
-    holding at least ``plane_min_fraction`` of the points.
-
-    Extent rule: a plane's rectangle spans its inliers along their principal axes (1st to
-    99th percentile); each of its four sides is moved out by ``plane_growth - 1`` times half
-    the rectangle's width along that axis where the plane leaves the image there (at least
-    a fifth of the inliers in the outer tenth towards that side lie on the image's border),
-    and stays where the plane ends in view (a table's front edge)."""
+    env units), each holding at least ``plane_min_fraction`` of the points; each plane's
+    rectangle spans its inliers along their principal axes (1st to 99th percentile), grown by
+    ``plane_growth`` about its centre."""
     import open3d as o3d
 
     o3d.utility.random.seed(seed)
@@ -132,16 +122,16 @@ def dominant_planes(
         axes = np.stack([vt[0], np.cross(normal, vt[0])])
         coords = (in_plane - mean) @ axes.T
         lo, hi = np.percentile(coords, 1, axis=0), np.percentile(coords, 99, axis=0)  # stray inliers ignored
-        grow = (settings.plane_growth - 1) * (hi - lo) / 2
-        border = on_border[chosen]
-        for k in range(2):
-            outer = 0.1 * (hi[k] - lo[k])
-            for side, near in ((-1, coords[:, k] <= lo[k] + outer), (1, coords[:, k] >= hi[k] - outer)):
-                if near.any() and border[near].mean() >= 0.2:
-                    lo[k], hi[k] = (lo[k] - grow[k], hi[k]) if side < 0 else (lo[k], hi[k] + grow[k])
         centre = mean + ((lo + hi) / 2) @ axes
         planes.append(
-            Plane(normal, centre, axes, (hi - lo) / 2, radiance[chosen].mean(axis=0), len(chosen) / len(points_world))
+            Plane(
+                normal,
+                centre,
+                axes,
+                (hi - lo) / 2 * settings.plane_growth,
+                radiance[chosen].mean(axis=0),
+                len(chosen) / len(points_world),
+            )
         )
         remaining = np.setdiff1d(remaining, chosen, assume_unique=True)
     return planes
@@ -166,12 +156,8 @@ class RealGeometry:
             step = 4  # every 4th pixel per axis: enough points for RANSAC, a sixteenth of the work
             p = backproject(realmap.depth_filled_m, realmap.intr)[::step, ::step].reshape(-1, 3)
             p = p @ realmap.cam_to_world[:3, :3].T + realmap.cam_to_world[:3, 3]
-            rows, cols = np.meshgrid(
-                np.arange(0, realmap.height, step), np.arange(0, realmap.width, step), indexing="ij"
-            )
-            border = (rows < step) | (rows >= realmap.height - step) | (cols < step) | (cols >= realmap.width - step)
             self.planes = dominant_planes(
-                p, radiance_np[::step, ::step].reshape(-1, 3), border.ravel(), realmap.cam_to_world[:3, 3], settings
+                p, radiance_np[::step, ::step].reshape(-1, 3), realmap.cam_to_world[:3, 3], settings
             )
         self.plane_scene = None
         if self.planes:
