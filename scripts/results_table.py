@@ -25,8 +25,9 @@ BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 
 # The commands that write the committed files (docs/benchmarks.md).
 COMMANDS = {
-    "eval_filter.json": "mixray eval-filter --json docs/eval_filter.json --plots docs --repeats 15",
-    "eval.json": "mixray eval --data examples/groundtruth --json docs/eval.json --report docs/eval",
+    "eval_filter.json": "mixray eval-filter --json docs/eval_filter.json --plots docs --repeats 15 --seeds 0-3",
+    "eval.json": "mixray eval --data examples/groundtruth --real-geometry screen,hybrid,hybrid+planes "
+    "--json docs/eval.json --report docs/eval",
     "bench.json": "mixray bench --json docs/bench.json",
 }
 # eval-filter's scenes (variants of the demo); eval's ground-truth scenes keep their names.
@@ -108,22 +109,23 @@ def eval_filter_table(data: dict) -> list[str]:
 
 
 def eval_table(data: dict) -> list[str]:
+    """Per ground-truth scene and real-geometry mode (``results`` records): mixray against the truth."""
     rows = [
-        "| scene | filtered 16 vs truth | filter error | method error | equal-quality speed-up | frame time |",
-        "|---|---|---|---|---|---|",
+        "| scene | real geometry | filtered 16 vs truth | method error | missed occluders | false occluders | frame time |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for key, s in data["scenes"].items():
-        ours = s["methods"]["mixray_filtered16"]
+    for r in data.get("results", []):
+        mode = r["real_geometry"] + ("+planes" if r.get("extend_planes") else "")
         rows.append(
-            f"| {key} | {_num(ours['rmse'])} | {_num(s.get('filter_error_rmse'))} "
-            f"| {_num(s.get('method_error_rmse'))} | {_num(s.get('equal_quality_speedup'), 2)}x "
-            f"| {_seconds(ours.get('time_s'))} |"
+            f"| {r['scene']} | {mode} | {_num(r['rmse_filtered16'])} | {_num(r['method_error_rmse'])} "
+            f"| {r['missed_occluders']:.1%} | {r['false_occluders']:.1%} | {_seconds(r.get('frame_s_median'))} |"
         )
     res = {tuple(s["resolution"]) for s in data["scenes"].values() if s.get("resolution")}
     size = ", " + " / ".join(f"{w} x {h}" for w, h in sorted(res)) if res else ""
     note = (
-        f"RMSE against path-traced ground truth (environment units{size}); filter error: filtered 16 against "
-        "mixray's converged answer; method error: that answer against the truth."
+        f"RMSE against path-traced ground truth (environment units{size}); method error: mixray's converged "
+        "answer against the truth; missed / false occluders: rays from the virtual surfaces that the true "
+        "geometry blocks and mixray does not, and the reverse."
         f"{_machine(data)} `{COMMANDS['eval.json']}` → `docs/eval.json`."
     )
     rows += ["", note]
