@@ -344,7 +344,7 @@ def write_report(results: dict, out_dir: str, machine: str) -> str:
         "",
         "Regions: virtual pixels; real pixels the virtual objects change (|truth - L_cam| > 2 % of "
         "white); the rest. Occlusion: rays from virtual surfaces blocked by the true real geometry "
-        "but not by the screen-space march (missed occluders), and the reverse.",
+        "but not by mixray's real world in its mode (missed occluders), and the reverse.",
         "",
         f"Machine: {machine}. Times warm, medians, measured in one run.",
         "",
@@ -394,10 +394,10 @@ def write_report(results: dict, out_dir: str, machine: str) -> str:
     lines += [
         "## Causes of the method error",
         "",
-        "* Screen-space misses: a real occluder outside the image (or behind a visible surface) "
-        "does not block or reflect for mixray; see the missed-occluder fractions above. The virtual "
-        "objects, lit by sky the true scene hides, carry most of the squared method error (the "
-        "virtual_pixels rows above).",
+        "* Missed occluders: a real occluder outside the image (or behind a visible surface) "
+        "does not block or reflect for mixray's screen-space march; the hybrid mode and the extended "
+        "planes answer part of them (the per-mode table above). The virtual objects, lit by sky the "
+        "true scene hides, carry most of the squared method error (the virtual_pixels rows above).",
         "* Diffuse-only real surfaces: none here by construction (the synthetic real surfaces are diffuse).",
         "* One bounce: both sides trace max_depth 3; mixray's real radiance at a secondary hit is "
         "L_cam, which already holds that surface's own first bounce (a second bounce the truth lacks).",
