@@ -25,10 +25,10 @@ BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 
 # The commands that write the committed files (docs/benchmarks.md).
 COMMANDS = {
-    "eval_filter.json": "mixray eval-filter --json docs/eval_filter.json --plots docs --repeats 15 --seeds 0-3",
+    "eval_filter.json": "mixray eval-filter --json docs/eval_filter.json --plots docs --repeats 15",
     "eval.json": "mixray eval --data examples/groundtruth --real-geometry screen,hybrid,hybrid+planes "
     "--json docs/eval.json --report docs/eval",
-    "bench.json": "mixray bench --json docs/bench.json",
+    "bench.json": "mixray bench --json docs/bench.json --repeats 7 --profile",
 }
 # eval-filter's scenes (variants of the demo); eval's ground-truth scenes keep their names.
 FILTER_SCENES = {"desk": "desk (demo)", "sun": "sun (quarry_01)", "glossy": "glossy Spot"}
