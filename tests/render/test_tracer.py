@@ -358,17 +358,17 @@ def test_real_to_virtual_bounce_is_the_form_factor_of_the_wall_the_march_sees():
     assert np.all(np.abs(deviation) < tolerance), (deviation / expected.sum(axis=0), tolerance / expected.sum(axis=0))
 
 
+def ball_over_floor(capture, radius: float, settings: TraceSettings) -> Scene:
+    """A grey virtual ball (albedo 0.5) centred 20 cm above the floor point seen at the
+    image centre, under a constant sky."""
+    foot = camera_point(capture, 24, 18)
+    return Scene(capture, constant_environment(), [sphere(foot + [0, -0.2, 0], radius, (0.5, 0.5, 0.5))], settings)
+
+
 def test_same_seed_same_buffers(floor_scene_parts):
     """The tracer is deterministic per seed (every buffer bit-identical from two renderers)
     and another seed gives other samples."""
-    capture, _ = floor_scene_parts
-    foot = camera_point(capture, 24, 18)
-    scene = Scene(
-        capture,
-        constant_environment(),
-        [sphere(foot + [0, -0.2, 0], 0.1, (0.5, 0.5, 0.5))],
-        TraceSettings(aa=4, secondary=4),
-    )
+    scene = ball_over_floor(floor_scene_parts[0], 0.1, TraceSettings(aa=4, secondary=4))
     a = Renderer(scene).render(seed=5, filtered=False).buffers.as_dict()
     b = Renderer(scene).render(seed=5, filtered=False).buffers.as_dict()
     c = Renderer(scene).render(seed=6, filtered=False).buffers.as_dict()
@@ -382,14 +382,7 @@ def test_same_seed_same_buffers(floor_scene_parts):
 def test_mask_is_fraction_of_primary_samples(aa, floor_scene_parts):
     """M takes the values k / aa only (for 1, 3 (not a square: random positions) and 4
     primary samples), and both 0 and 1 occur around a sphere on the floor."""
-    capture, _ = floor_scene_parts
-    foot = camera_point(capture, 24, 18)
-    scene = Scene(
-        capture,
-        constant_environment(),
-        [sphere(foot + [0, -0.2, 0], 0.15, (0.5, 0.5, 0.5))],
-        TraceSettings(aa=aa, secondary=2),
-    )
+    scene = ball_over_floor(floor_scene_parts[0], 0.15, TraceSettings(aa=aa, secondary=2))
     m = Renderer(scene).render(filtered=False).buffers.M
     assert set(np.unique(np.round(m * aa, 5))) <= set(range(aa + 1))
     assert (m == 0).any() and (m == 1).any()
