@@ -207,7 +207,7 @@ def evaluate(
         say(f"{name}: mixray 16 and 1024 spp, {mode_label(geometry)}")
         renderer = Renderer(replace(scene, geometry=geometry))
         runs[mode_label(geometry)] = (renderer, _mixray_runs(renderer, repeats))
-    renderer, ours = next(iter(runs.values()))
+    _, ours = next(iter(runs.values()))
     frame, t_ours, converged, converged_buf = ours["frame"], ours["t_ours"], ours["converged"], ours["converged_buf"]
 
     say(f"{name}: Mitsuba path tracing, convergence curve")
@@ -256,9 +256,9 @@ def evaluate(
     }
     # Even a perfect filter leaves the method error: the speed-up it would allow.
     t_method, _ = time_to_reach(curve, rmse(converged, truth))
-    by_mode = {}
+    by_mode, occlusions = {}, {}
     for label, (r, run) in runs.items():
-        occlusion = occlusion_agreement(r, groundtruth.SCENES[name], run["frame"].buffers)
+        occlusion = occlusions[label] = occlusion_agreement(r, groundtruth.SCENES[name], run["frame"].buffers)
         by_mode[label] = {
             "real_geometry": r.scene.geometry.mode,
             "extend_planes": r.scene.geometry.extend_planes,
@@ -275,7 +275,7 @@ def evaluate(
         "real_geometry": mode_label(modes[0]),
         "by_mode": by_mode,
         "speedup_if_filter_error_were_zero": t_method / t_ours,
-        "occlusion_from_virtual_surfaces": occlusion_agreement(renderer, groundtruth.SCENES[name], frame.buffers),
+        "occlusion_from_virtual_surfaces": occlusions[mode_label(modes[0])],
         "equal_quality_speedup": t_needed / t_ours,
         "equal_quality_path_time_s": t_needed,
         "equal_quality_extrapolated": extrapolated,

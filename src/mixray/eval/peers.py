@@ -14,7 +14,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..render.camera import Intrinsics, backproject
+from ..render.camera import Intrinsics
+from ..render.realgeometry import depth_mesh_arrays, mitsuba_mesh
 from ..render.virtual import load_shape
 
 NEAR_CLIP_M = 0.01  # Mitsuba's rays start on this z plane: its distances are t - near / d_z
@@ -142,33 +143,13 @@ def material_bsdf(material) -> dict:
 
 
 def depth_mesh(renderer, max_edge_ratio: float = 0.05):
-    """The filled depth map as a Mitsuba triangle mesh (world frame), its pixel colours as
-    diffuse albedo (L_cam / max, a plausible guess; it only has to cost the same). Triangles
-    across depth edges (an edge longer than ``max_edge_ratio`` x depth) are dropped."""
+    """The filled depth map as a Mitsuba triangle mesh (world frame, cut at depth edges:
+    ``realgeometry.depth_mesh_arrays``), its pixel colours as diffuse albedo (L_cam / max, a
+    plausible guess; it only has to cost the same)."""
     rm = renderer.realmap
-    h, w = rm.height, rm.width
-    p_cam = backproject(rm.depth_filled_m, rm.intr).reshape(-1, 3)
-    p = p_cam @ rm.cam_to_world[:3, :3].T + rm.cam_to_world[:3, 3]
-    idx = np.arange(h * w).reshape(h, w)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
-    faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
-    z = rm.depth_filled_m.ravel()
-    edge = np.max(
-        np.stack([np.linalg.norm(p[faces[:, i]] - p[faces[:, (i + 1) % 3]], axis=1) for i in range(3)]), axis=0
-    )
-    faces = faces[edge < max_edge_ratio * z[faces].min(axis=1)]
-    mesh = mi.Mesh("real_world", h * w, len(faces), has_vertex_normals=False, has_vertex_texcoords=False)
-    mesh.add_attribute(
-        "vertex_color",
-        3,
-        (renderer.scene.capture.color.reshape(-1, 3) / max(float(renderer.scene.capture.color.max()), 1e-6))
-        .ravel()
-        .tolist(),
-    )
-    params = mi.traverse(mesh)
-    params["vertex_positions"] = mi.Float(p.astype(np.float32).ravel())
-    params["faces"] = mi.UInt32(faces.astype(np.uint32).ravel())
-    params.update()
+    vertices, faces = depth_mesh_arrays(rm.depth_filled_m, rm.intr, rm.cam_to_world, max_edge_ratio)
+    color = renderer.scene.capture.color.reshape(-1, 3)
+    mesh = mitsuba_mesh("real_world", vertices, faces, vertex_color=color / max(float(color.max()), 1e-6))
     mesh.set_bsdf(mi.load_dict({"type": "diffuse", "reflectance": {"type": "mesh_attribute", "name": "vertex_color"}}))
     return mesh
 

@@ -86,8 +86,7 @@ class Renderer:
             geometry = scene.geometry
             self.real_geometry = None
             if geometry.mode != "screen" or geometry.extend_planes:
-                radiance = scene.capture.color / np.float32(self.exposure)
-                self.real_geometry = RealGeometry(self.realmap, self.cam_radiance, radiance, geometry)
+                self.real_geometry = RealGeometry(self.realmap, self.cam_radiance, geometry)
             self.real_world = RealWorld(self.realmap, self.cam_radiance, self.real_geometry)
         self.trace_scene = TraceScene(
             self.realmap,

@@ -59,9 +59,12 @@ def depth_mesh_arrays(depth_m: np.ndarray, intr, cam_to_world: np.ndarray, max_e
     return p.astype(np.float32), faces.astype(np.uint32)
 
 
-def mitsuba_mesh(name: str, vertices: np.ndarray, faces: np.ndarray):
-    """A Mitsuba triangle mesh of ``vertices`` (V x 3, metres) and ``faces`` (F x 3)."""
+def mitsuba_mesh(name: str, vertices: np.ndarray, faces: np.ndarray, vertex_color: np.ndarray | None = None):
+    """A Mitsuba triangle mesh of ``vertices`` (V x 3, metres) and ``faces`` (F x 3), with a
+    ``vertex_color`` attribute (V x 3) where given."""
     mesh = mi.Mesh(name, len(vertices), len(faces), has_vertex_normals=False, has_vertex_texcoords=False)
+    if vertex_color is not None:
+        mesh.add_attribute("vertex_color", 3, np.asarray(vertex_color).ravel().tolist())
     params = mi.traverse(mesh)
     params["vertex_positions"] = mi.Float(np.ascontiguousarray(vertices, np.float32).ravel())
     params["faces"] = mi.UInt32(np.ascontiguousarray(faces, np.uint32).ravel())
@@ -141,9 +144,9 @@ class RealGeometry:
     """The real world as Mitsuba shapes, the depth mesh and the extended planes (each their
     own Mitsuba scene), and how a ray that meets them is answered (distance, radiance)."""
 
-    def __init__(self, realmap, cam_radiance, radiance_np: np.ndarray, settings: GeometrySettings):
+    def __init__(self, realmap, cam_radiance, settings: GeometrySettings):
         """``realmap``: the frame's ``RealWorldMap``; ``cam_radiance``: its pixels' radiance
-        (mi.Color3f, env units) and ``radiance_np`` the same as H x W x 3 NumPy."""
+        (mi.Color3f, env units, one lane per pixel)."""
         self.realmap, self.cam_radiance, self.settings = realmap, cam_radiance, settings
         self.mesh_scene = None
         if settings.mode in ("mesh", "hybrid"):
@@ -156,8 +159,9 @@ class RealGeometry:
             step = 4  # every 4th pixel per axis: enough points for RANSAC, a sixteenth of the work
             p = backproject(realmap.depth_filled_m, realmap.intr)[::step, ::step].reshape(-1, 3)
             p = p @ realmap.cam_to_world[:3, :3].T + realmap.cam_to_world[:3, 3]
+            radiance = np.array(cam_radiance).T.reshape(realmap.height, realmap.width, 3)
             self.planes = dominant_planes(
-                p, radiance_np[::step, ::step].reshape(-1, 3), realmap.cam_to_world[:3, 3], settings
+                p, radiance[::step, ::step].reshape(-1, 3), realmap.cam_to_world[:3, 3], settings
             )
         self.plane_scene = None
         if self.planes:

@@ -78,10 +78,11 @@ def depth_gradients(depth_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return smaller_one_sided(1), smaller_one_sided(0)
 
 
-def pixel_depth_slack(depth_m: np.ndarray) -> np.ndarray:
+def pixel_depth_slack(depth_m: np.ndarray, gradients: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """How far (metres) the surface inside a pixel can lie behind the pixel-centre depth:
-    half its depth change to the neighbours (``depth_gradients``) plus 0.1 % of z."""
-    gx, gy = depth_gradients(depth_m)
+    half its depth change to the neighbours (``gradients``, by default ``depth_gradients``)
+    plus 0.1 % of z."""
+    gx, gy = gradients or depth_gradients(depth_m)
     return (np.minimum(0.5 * (gx + gy), MAX_PIXEL_SLACK_M) + 1e-3 * depth_m).astype(np.float32)
 
 
@@ -165,8 +166,9 @@ class RealWorldMap:
         self.depth_filled_m = surface.depth_m.astype(np.float32)
         self.normal_cam = surface.normal_cam.astype(np.float32)
         self.z = mi.Float(self.depth_filled_m.ravel())
-        self.z_far = mi.Float((self.depth_filled_m + pixel_depth_slack(self.depth_filled_m)).ravel())
-        gradient = np.minimum(np.stack(depth_gradients(self.depth_filled_m), -1), MAX_PIXEL_SLACK_M)
+        gradients = depth_gradients(self.depth_filled_m)
+        self.z_far = mi.Float((self.depth_filled_m + pixel_depth_slack(self.depth_filled_m, gradients)).ravel())
+        gradient = np.minimum(np.stack(gradients, -1), MAX_PIXEL_SLACK_M)
         self.gradient = mi.Vector2f(*(mi.Float(gradient[..., k].astype(np.float32).ravel()) for k in range(2)))
         n = self.normal_cam.reshape(-1, 3)
         self.normal_world = rotate(
