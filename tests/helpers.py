@@ -44,9 +44,10 @@ def mean_and_tolerance(values, sigmas: float = 4.0):
 
 
 def sphere(center, radius, albedo=(0.0, 0.0, 0.0)):
-    from mixray.render.virtual import Material, VirtualObject
+    from mixray.render.materials import Material
+    from mixray.render.virtual import VirtualObject
 
-    return VirtualObject(
+    return VirtualObject.single(
         {"type": "sphere", "center": list(map(float, center)), "radius": float(radius)},
         Material(albedo=albedo),
         name="sphere",
@@ -55,10 +56,11 @@ def sphere(center, radius, albedo=(0.0, 0.0, 0.0)):
 
 def rectangle(center, half_size, albedo=(0.8, 0.8, 0.8), rotate=(0, 0, 0), texture=None):
     """Mitsuba rectangle [-1, 1]^2 (normal +z) scaled and placed in the world."""
-    from mixray.render.virtual import Material, VirtualObject, object_transform
+    from mixray.render.materials import Material
+    from mixray.render.virtual import VirtualObject, object_transform
 
     to_world = object_transform(center, rotate, [half_size[0], half_size[1], 1.0])
-    return VirtualObject(
+    return VirtualObject.single(
         {"type": "rectangle", "to_world": to_world}, Material(albedo=albedo, texture=texture), name="rectangle"
     )
 

@@ -25,8 +25,9 @@ from mixray.eval.synthetic import plane_capture
 from mixray.io.scene_file import Scene
 from mixray.render.camera import Intrinsics
 from mixray.render.environment import constant_environment
+from mixray.render.materials import Material
 from mixray.render.tracer import TraceSettings
-from mixray.render.virtual import Material, VirtualObject
+from mixray.render.virtual import VirtualObject
 
 LONG = 128  # frames of the long reference
 REFERENCE_SPP = 512  # eval-filter's reference: 32 frames
@@ -36,7 +37,7 @@ SINGLES = 64  # single frames measuring s1, also grouped by 4
 def shadowed_plane():
     intr = Intrinsics(40.0, 40.0, 24.0, 18.0)
     capture = plane_capture([0, 0, 2.0], [0, 0, -1], intr, 48, 36, color=(0.5, 0.5, 0.5))
-    ball = VirtualObject(
+    ball = VirtualObject.single(
         {"type": "sphere", "center": [0.0, 0.0, 1.6], "radius": 0.15}, Material(albedo=(0.6, 0.6, 0.6))
     )
     return Scene(capture, constant_environment(), [ball], TraceSettings(aa=4, secondary=4))

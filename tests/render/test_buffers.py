@@ -14,8 +14,8 @@ from mixray.render.buffers import REGISTRY, SPECS, Buffers
 from mixray.render.camera import Intrinsics
 from mixray.render.environment import constant_environment
 from mixray.render.filtering.plan import AOV_BUFFERS, BUFFER_BANDS, SUN_BUFFERS, SURFACE_BUFFERS
+from mixray.render.materials import Material
 from mixray.render.tracer import TraceSettings
-from mixray.render.virtual import Material
 
 from ..helpers import rectangle
 
@@ -74,7 +74,7 @@ def test_the_tracer_fills_every_buffer_of_the_registry(sunny_floor):
         rectangle([-0.3, 0.0, 1.5], (0.2, 0.2), rotate=(0, 180, 0)),
         rectangle([0.3, 0.0, 1.5], (0.2, 0.2), rotate=(0, 180, 0)),
     ]
-    objects[1].material = Material(type="phong", albedo=(0.2, 0.2, 0.2), exponent=16.0, specular=(0.5, 0.5, 0.5))
+    objects[1].parts[0].material = Material(type="phong", albedo=(0.2, 0.2, 0.2), exponent=16.0, specular=(0.5, 0.5, 0.5))
     b = _render(constant_environment(), objects)
     _check_filled(b, optional_present=False)
     assert set(b.as_dict()) == {s.name for s in REGISTRY if not s.optional}

@@ -18,8 +18,9 @@ from mixray.eval.synthetic import plane_capture
 from mixray.io.scene_file import Scene
 from mixray.render.camera import Intrinsics
 from mixray.render.environment import LUMINANCE, constant_environment, make_environment
+from mixray.render.materials import Material
 from mixray.render.tracer import FOOTPRINT_SAMPLES, TraceSettings
-from mixray.render.virtual import Material, VirtualObject
+from mixray.render.virtual import VirtualObject
 
 from ..helpers import (
     FLOOR_Y,
@@ -423,7 +424,7 @@ def test_phong_sphere_under_a_white_furnace_has_its_analytic_radiance():
     k_d, k_s, exponent, radiance = 0.3, 0.5, 4.0, 1.0
     intr = Intrinsics(40.0, 40.0, 16.0, 16.0)
     capture = plane_capture([0, 0, 50.0], [0, 0, -1], intr, 32, 32)  # beyond the march's reach
-    ball = VirtualObject(
+    ball = VirtualObject.single(
         {"type": "sphere", "center": [0, 0, 3.0], "radius": 1.0},
         Material(type="phong", albedo=(k_d,) * 3, exponent=exponent, specular=(k_s,) * 3),
     )

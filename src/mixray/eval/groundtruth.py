@@ -28,7 +28,7 @@ from ..io.images import write_exr
 from ..io.scene_file import load_scene_parts
 from ..render.camera import Intrinsics, pixel_centre_rays
 from ..render.environment import euler_xyz_matrix
-from ..render.virtual import load_shape
+from ..render.virtual import load_shapes
 from .peers import material_bsdf, mitsuba_envmap, mitsuba_sensor
 
 MAX_DEPTH = 3  # Mitsuba path length: camera -> surface -> surface -> environment
@@ -154,9 +154,9 @@ def mitsuba_scene(gt: GroundTruthScene, environment, objects=(), spp: int = 16, 
     """Real shapes (+ virtual objects, each with its material) under the environment."""
     shapes = dict(gt.real())
     for i, obj in enumerate(objects):
-        shape = load_shape(obj)
-        shape.set_bsdf(mi.load_dict(material_bsdf(obj.material)))
-        shapes[f"virtual_{i}"] = shape
+        for k, (part, shape) in enumerate(zip(obj.parts, load_shapes(obj))):
+            shape.set_bsdf(mi.load_dict(material_bsdf(part.material)))
+            shapes[f"virtual_{i}_{k}"] = shape
     return mi.load_dict(
         {
             "type": "scene",

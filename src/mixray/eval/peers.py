@@ -16,7 +16,7 @@ import numpy as np
 
 from ..render.camera import Intrinsics
 from ..render.realgeometry import depth_mesh_arrays, mitsuba_mesh
-from ..render.virtual import load_shape
+from ..render.virtual import load_shapes
 
 NEAR_CLIP_M = 0.01  # Mitsuba's rays start on this z plane: its distances are t - near / d_z
 
@@ -71,7 +71,8 @@ def register_phong() -> None:
 
         def __init__(self, props):
             mi.BSDF.__init__(self, props)
-            self.k_d = mi.Color3f(props.get("k_d", mi.ScalarColor3f(0.5)))
+            k_d = props.get("k_d", mi.ScalarColor3f(0.5))  # a colour, or a texture (looked up at hits)
+            self.k_d = k_d if isinstance(k_d, mi.Texture) else mi.Color3f(k_d)
             self.k_s = mi.Color3f(props.get("k_s", mi.ScalarColor3f(0.5)))
             self.exponent = float(props.get("exponent", 32.0))
             self.lobe_probability = float(props.get("lobe_probability", 0.5))
@@ -87,7 +88,8 @@ def register_phong() -> None:
             cos_o = mi.Frame3f.cos_theta(wo)
             front = active & (mi.Frame3f.cos_theta(si.wi) > 0) & (cos_o > 0)
             lobe, _ = self._lobe(si.wi, wo)
-            f = self.k_d / np.pi + self.k_s * ((self.exponent + 2) / (2 * np.pi) * lobe)
+            k_d = self.k_d.eval(si, active) if isinstance(self.k_d, mi.Texture) else self.k_d
+            f = k_d / np.pi + self.k_s * ((self.exponent + 2) / (2 * np.pi) * lobe)
             pdf = (1 - self.lobe_probability) * cos_o / np.pi + self.lobe_probability * (self.exponent + 1) / (
                 2 * np.pi
             ) * lobe
@@ -136,7 +138,7 @@ def material_bsdf(material) -> dict:
     register_phong()
     return {
         "type": "mixray_phong",
-        "k_d": {"type": "rgb", "value": list(material.albedo)},
+        "k_d": material.reflectance_dict(),
         "k_s": {"type": "rgb", "value": list(material.specular)},
         "exponent": float(material.exponent),
     }
@@ -158,7 +160,7 @@ def peer_scene(renderer, spp: int = 16):
     """Real mesh + virtual objects + the environment, seen by the capture's pinhole camera."""
     s = renderer.scene
     intr, (h, w) = s.capture.intrinsics, s.capture.shape
-    objects = {f"object_{i}": load_shape(o) for i, o in enumerate(s.objects)}
+    objects = {f"object_{i}_{k}": shape for i, o in enumerate(s.objects) for k, shape in enumerate(load_shapes(o))}
     return mi.load_dict(
         {
             "type": "scene",

@@ -64,7 +64,7 @@ class Renderer:
             # first moment (the filter's demodulator for L_glossy).
             self.glossy_maps = {
                 n: GlossyMap(scene.environment, n)
-                for n in {o.material.exponent for o in scene.objects if o.material.glossy}
+                for n in {m.exponent for o in scene.objects for m in o.materials if m.glossy}
             }
         self.filter = AxisAlignedFilter(
             self.realmap.shape_hw,

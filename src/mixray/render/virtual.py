@@ -1,11 +1,10 @@
-"""Virtual objects: meshes, transforms, materials, and the Mitsuba scene that ray traces them.
+"""Virtual objects: meshes, transforms, materials (``render.materials``), and the Mitsuba
+scene that ray traces them.
 
-Materials (reflectance per colour channel, unitless):
-* ``diffuse``: Lambertian, albedo k_d (constant or a UV texture, sRGB-decoded).
-* ``phong``: k_d / pi + k_s (n + 2) / (2 pi) cos^n(alpha), the energy-normalised modified
-  Phong lobe, alpha the angle between the incident direction and the mirror direction
-  of the view vector. The diffuse part goes to the irradiance buffers, the lobe to the
-  glossy radiance buffer.
+An object is one or more parts, each a shape with one material: a Mitsuba shape
+description (PLY, OBJ without a material library, analytic shapes) or the triangle arrays
+of an asset that brings its own materials (glTF; OBJ + MTL), placed by the object's
+``to_world`` (T R S after the asset's own frame conversion, ``io.gltf``).
 """
 
 from __future__ import annotations
@@ -18,79 +17,145 @@ import mitsuba as mi
 import numpy as np
 
 from ..errors import InputError
+from ..io.meshes import MeshPart
 from .environment import euler_xyz_matrix
+from .materials import MATERIAL_TYPES, Material, from_metallic_roughness
 
-MESH_LOADERS = {".obj": "obj", ".ply": "ply"}
-MATERIAL_TYPES = ("diffuse", "phong")
+MESH_FORMATS = (".glb", ".gltf", ".obj", ".ply")
+_MITSUBA_LOADERS = {".obj": "obj", ".ply": "ply"}
 
 
 @dataclass
-class Material:
-    type: str = "diffuse"
-    albedo: tuple = (0.8, 0.8, 0.8)
-    texture: str | None = None
-    exponent: float = 32.0
-    specular: tuple = (0.0, 0.0, 0.0)
+class Part:
+    """One shape of an object and its material: ``shape`` a Mitsuba shape description (with
+    its ``to_world``), or a MeshPart placed by ``to_world`` (4 x 4 world-from-object)."""
 
-    @property
-    def glossy(self) -> bool:
-        return self.type == "phong" and max(self.specular) > 0
-
-    def bsdf_dict(self) -> dict:
-        """Mitsuba diffuse BSDF carrying k_d (its reflectance is looked up at hits)."""
-        if self.texture:
-            reflectance = {"type": "bitmap", "filename": self.texture, "raw": False}
-        else:
-            reflectance = {"type": "rgb", "value": [float(c) for c in self.albedo]}
-        return {"type": "diffuse", "reflectance": reflectance}
+    shape: dict | MeshPart
+    material: Material = field(default_factory=Material)
+    name: str = "part"
+    to_world: np.ndarray | None = None
 
 
 @dataclass
 class VirtualObject:
-    """A Mitsuba shape description (with ``to_world``) and its material."""
+    """A virtual object: its parts, and names for messages."""
 
-    shape: dict
-    material: Material = field(default_factory=Material)
+    parts: list[Part]
     name: str = "object"
     source: str | None = None  # file the object was described in, for errors
     label: str | None = None  # the user's name for it
 
+    @classmethod
+    def single(cls, shape: dict, material: Material | None = None, **names) -> VirtualObject:
+        """An object of one Mitsuba shape description."""
+        return cls([Part(shape, material or Material())], **names)
 
-def object_transform(translate=(0, 0, 0), rotate=(0, 0, 0), scale=1.0):
-    """Mitsuba to_world = T R S (R: XYZ Euler degrees, fixed axes, as environment.euler_xyz_matrix)."""
+    @property
+    def materials(self) -> list[Material]:
+        return [p.material for p in self.parts]
+
+
+def object_matrix(translate=(0, 0, 0), rotate=(0, 0, 0), scale=1.0) -> np.ndarray:
+    """World-from-object 4 x 4 = T R S (R: XYZ Euler degrees, fixed axes, as environment.euler_xyz_matrix)."""
     m = np.eye(4)
     m[:3, :3] = euler_xyz_matrix(rotate) @ np.diag(np.broadcast_to(np.asarray(scale, float), 3))
     m[:3, 3] = translate
-    return mi.ScalarTransform4f(m.tolist())
+    return m
 
 
-def mesh_shape(path: str, to_world, fld: str = "object.mesh") -> dict:
+def object_transform(translate=(0, 0, 0), rotate=(0, 0, 0), scale=1.0):
+    """``object_matrix`` as a Mitsuba to_world."""
+    return mi.ScalarTransform4f(object_matrix(translate, rotate, scale).tolist())
+
+
+def mesh_parts(path: str, to_world: np.ndarray, fld: str = "object.mesh") -> tuple[list[Part], bool]:
+    """The parts of a mesh file, and whether they carry the asset's own materials (glTF, OBJ
+    + MTL) rather than the default one (PLY, OBJ without a library: loaded by Mitsuba)."""
     ext = os.path.splitext(path)[1].lower()
-    if ext not in MESH_LOADERS:
-        raise InputError(path, fld, f"unsupported mesh format {ext!r}: use one of {sorted(MESH_LOADERS)}")
+    if ext not in MESH_FORMATS:
+        raise InputError(path, fld, f"unsupported mesh format {ext!r}: use one of {list(MESH_FORMATS)}")
     if not os.path.isfile(path):
         raise InputError(path, fld, "file not found")
-    return {"type": MESH_LOADERS[ext], "filename": path, "to_world": to_world}
+    if ext in (".glb", ".gltf"):
+        from ..io.gltf import read_gltf
+
+        assets = read_gltf(path)
+    elif ext == ".obj" and _has_material_library(path):
+        from ..io.meshes import read_obj_mtl
+
+        assets = read_obj_mtl(path)
+    else:
+        to_world_mi = mi.ScalarTransform4f(np.asarray(to_world, float).tolist())
+        return [Part({"type": _MITSUBA_LOADERS[ext], "filename": path, "to_world": to_world_mi})], False
+    if not assets:
+        raise InputError(path, fld, "asset has no triangle primitive")
+    parts = [Part(a, from_metallic_roughness(a.pbr), a.name, np.asarray(to_world, float)) for a in assets]
+    return parts, True
 
 
-def load_shape(obj: VirtualObject):
-    """Instantiate one object's shape with its BSDF; empty or unreadable meshes are errors."""
-    where = obj.shape.get("filename", obj.source)
-    if obj.material.type not in MATERIAL_TYPES:
+def _has_material_library(path: str) -> bool:
+    """Whether an OBJ names an MTL file that exists beside it."""
+    from ..io.meshes import obj_material_library
+
+    library = obj_material_library(path)
+    return library is not None and os.path.isfile(os.path.join(os.path.dirname(path), library))
+
+
+def _mitsuba_mesh(part: Part) -> mi.Mesh:
+    """A MeshPart's triangles in the world frame, with smooth normals and UVs."""
+    asset, m = part.shape, part.to_world
+    linear = m[:3, :3]
+    vertices = asset.vertices @ linear.T + m[:3, 3]
+    faces = asset.faces[:, ::-1] if asset.flips_winding != (np.linalg.det(linear) < 0) else asset.faces
+    mesh = mi.Mesh(
+        part.name, len(vertices), len(faces), has_vertex_normals=True, has_vertex_texcoords=asset.uv is not None
+    )
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = mi.Float(np.ascontiguousarray(vertices, np.float32).ravel())
+    params["faces"] = mi.UInt32(np.ascontiguousarray(faces, np.uint32).ravel())
+    if asset.uv is not None:
+        params["vertex_texcoords"] = mi.Float(np.ascontiguousarray(asset.uv, np.float32).ravel())
+    params.update()
+    normals = None if asset.normals is None else asset.normals @ np.linalg.inv(linear)
+    lengths = None if normals is None else np.linalg.norm(normals, axis=1, keepdims=True)
+    if normals is None or np.any(lengths < 1e-12):
+        mesh.recompute_vertex_normals()
+    else:
+        params["vertex_normals"] = mi.Float(np.ascontiguousarray(normals / lengths, np.float32).ravel())
+        params.update()
+    return mesh
+
+
+def load_part(part: Part, obj: VirtualObject):
+    """Instantiate one part's shape with its BSDF (a new instance each call); empty or
+    unreadable meshes are errors."""
+    where = part.shape.get("filename", obj.source) if isinstance(part.shape, dict) else obj.source
+    fld = f"{obj.name}.mesh" if len(obj.parts) == 1 else f"{obj.name}.mesh[{part.name}]"
+    if part.material.type not in MATERIAL_TYPES:
         raise InputError(
             obj.source,
             f"{obj.name}.material.type",
-            f"unknown material type {obj.material.type!r}: use one of {list(MATERIAL_TYPES)}",
+            f"unknown material type {part.material.type!r}: use one of {list(MATERIAL_TYPES)}",
         )
-    if obj.material.texture and not os.path.isfile(obj.material.texture):
-        raise InputError(obj.material.texture, f"{obj.name}.material.texture", "file not found")
+    texture = part.material.texture
+    if isinstance(texture, str) and not os.path.isfile(texture):
+        raise InputError(texture, f"{obj.name}.material.texture", "file not found")
     try:
-        shape = mi.load_dict({**obj.shape, "bsdf": obj.material.bsdf_dict()})
+        if isinstance(part.shape, dict):
+            shape = mi.load_dict({**part.shape, "bsdf": part.material.bsdf_dict()})
+        else:
+            shape = _mitsuba_mesh(part)
+            shape.set_bsdf(mi.load_dict(part.material.bsdf_dict()))
     except Exception as exc:
-        raise InputError(where, f"{obj.name}.mesh", f"cannot load mesh: {exc}") from exc
+        raise InputError(where, fld, f"cannot load mesh: {exc}") from exc
     if shape.is_mesh() and shape.face_count() == 0:
-        raise InputError(where, f"{obj.name}.mesh", "mesh has no triangles")
+        raise InputError(where, fld, "mesh has no triangles")
     return shape
+
+
+def load_shapes(obj: VirtualObject) -> list:
+    """New Mitsuba shapes of every part of ``obj``."""
+    return [load_part(p, obj) for p in obj.parts]
 
 
 class VirtualScene:
@@ -98,20 +163,21 @@ class VirtualScene:
 
     def __init__(self, objects: list[VirtualObject]):
         self.objects = objects
-        shapes = [load_shape(o) for o in objects]
-        self.scene = mi.load_dict({"type": "scene", **{f"object_{i}": s for i, s in enumerate(shapes)}})
-        # Map Mitsuba's shape registry ids (what a hit's ShapePtr holds) to object indices.
+        owners = [(i, p) for i, o in enumerate(objects) for p in o.parts]
+        shapes = [load_part(p, objects[i]) for i, p in owners]
+        self.scene = mi.load_dict({"type": "scene", **{f"part_{k}": s for k, s in enumerate(shapes)}})
+        # Map Mitsuba's shape registry ids (what a hit's ShapePtr holds) to object and part indices.
         ids = [int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in shapes] if shapes else []
-        lut = np.zeros(max(ids, default=0) + 1, np.uint32)
-        for i, sid in enumerate(ids):
-            lut[sid] = i
-        self._object_of_id = mi.UInt32(lut)
-        mats = [o.material for o in objects] or [Material()]
+        object_lut, part_lut = (np.zeros(max(ids, default=0) + 1, np.uint32) for _ in range(2))
+        for k, sid in enumerate(ids):
+            object_lut[sid], part_lut[sid] = owners[k][0], k
+        self._object_of_id, self._part_of_id = mi.UInt32(object_lut), mi.UInt32(part_lut)
+        mats = [p.material for _, p in owners] or [Material()]
         spec = np.array([m.specular if m.glossy else (0, 0, 0) for m in mats], np.float32)
         self._specular = mi.Color3f(mi.Float(spec[:, 0]), mi.Float(spec[:, 1]), mi.Float(spec[:, 2]))
         self._exponent = mi.Float(np.array([m.exponent for m in mats], np.float32))
         self._glossy = mi.Bool(np.array([m.glossy for m in mats]))
-        self.any_glossy = any(m.glossy for m in mats[: len(objects)])
+        self.any_glossy = any(p.material.glossy for _, p in owners)
 
     @property
     def empty(self) -> bool:
@@ -156,8 +222,8 @@ class VirtualScene:
     def material(self, si, active):
         """(k_d, k_s, exponent, is_glossy) at virtual hits."""
         k_d = si.bsdf().eval_diffuse_reflectance(si, active)
-        obj = self.object_index(si, active)
-        k_s = dr.gather(mi.Color3f, self._specular, obj, active)
-        exponent = dr.gather(mi.Float, self._exponent, obj, active)
-        glossy = dr.gather(mi.Bool, self._glossy, obj, active)
+        part = dr.gather(mi.UInt32, self._part_of_id, dr.reinterpret_array(mi.UInt32, si.shape), active)
+        k_s = dr.gather(mi.Color3f, self._specular, part, active)
+        exponent = dr.gather(mi.Float, self._exponent, part, active)
+        glossy = dr.gather(mi.Bool, self._glossy, part, active)
         return mi.Color3f(dr.select(active, k_d, 0.0)), k_s, exponent, glossy
