@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -18,19 +18,45 @@ from ..errors import InputError
 from ..render.camera import Intrinsics, pose_to_matrix
 from ..render.capture import Capture, load_color, load_depth
 from ..render.environment import Environment, load_environment, up_yaw_matrix
+from ..render.lens import undistort, validate_distortion
+from ..render.materials import Material
 from ..render.realgeometry import REAL_GEOMETRY_MODES, GeometrySettings
 from ..render.realworld import MarchSettings
+from ..render.resample import DEFAULT_MAX_PIXELS, fit_capture
 from ..render.tracer import TraceSettings
-from ..render.virtual import Material, VirtualObject, load_shape, mesh_shape, object_transform
+from ..render.virtual import Placement, VirtualObject, load_shapes, mesh_parts
 from ..sequence.fusion import FusionSettings
-from ..sequence.loaders import TUM_INTRINSICS, SequenceFrame, load_sequence, parse_frame_range, read_camera_file
+from ..sequence.layouts import LAYOUTS, FrameSource, detect_layout, open_layout
+from ..sequence.loaders import (
+    TUM_DISTORTION,
+    TUM_INTRINSICS,
+    ImagePairSource,
+    SequenceFrame,
+    load_folder_sequence,
+    load_tum_sequence,
+    parse_frame_range,
+    read_camera_distortion,
+    read_camera_file,
+)
 
 SCHEMA = {
     "": {"capture", "sequence", "envmap", "object", "render"},
-    "capture": {"color", "depth", "depth_scale", "intrinsics", "pose", "exposure"},
-    "sequence": {"path", "frames", "intrinsics", "depth_scale", "exposure", "fusion", "voxel_size", "max_dt"},
+    "capture": {"color", "depth", "depth_scale", "intrinsics", "pose", "exposure", "distortion"},
+    "sequence": {
+        "path",
+        "layout",
+        "frames",
+        "intrinsics",
+        "distortion",
+        "depth_scale",
+        "exposure",
+        "fusion",
+        "voxel_size",
+        "max_dt",
+    },
     "envmap": {"path", "rotation", "up", "yaw", "scale"},
-    "object": {"mesh", "translate", "rotate", "scale", "material", "name"},
+    "object": {"mesh", "translate", "rotate", "scale", "material", "name", "primitive"},
+    "primitive": {"index", "name", "material"},
     "material": {"type", "albedo", "texture", "exponent", "specular"},
     "render": {
         "aa",
@@ -42,36 +68,27 @@ SCHEMA = {
         "ss_start",
         "real_geometry",
         "extend_planes",
+        "max_pixels",
     },
 }
 
 
 @dataclass
 class Sequence:
-    """The frames a scene file selects from an RGB-D sequence (see ``[sequence]``)."""
+    """The frames a scene file selects from an RGB-D capture layout (see ``[sequence]``)."""
 
-    folder: str
+    folder: str  # the sequence's folder (or .r3d file)
     frames: list[SequenceFrame]  # the selected range, in order
     numbers: list[int]  # each frame's index in the whole sequence
-    intrinsics: Intrinsics
-    depth_scale: float  # depth image units per metre
+    source: FrameSource  # the layout's reader (sequence.layouts)
     exposure: float | None  # None: estimated once, on the first selected frame
     fusion: FusionSettings | None  # None: single-frame maps
+    max_pixels: int | None = DEFAULT_MAX_PIXELS  # [render] max_pixels; None: native size
+    layout: str = "tum"
 
     def capture(self, i: int) -> Capture:
-        """Load and validate frame ``i`` of the selection."""
-        f = self.frames[i]
-        capture = Capture(
-            color=load_color(f.color_path),
-            depth_m=load_depth(f.depth_path, self.depth_scale),
-            intrinsics=self.intrinsics,
-            cam_to_world=f.cam_to_world,
-            exposure=self.exposure,
-            color_path=f.color_path,
-            depth_path=f.depth_path,
-        )
-        capture.validate(f.depth_path)
-        return capture
+        """Load and validate frame ``i`` of the selection (pinhole, at most ``max_pixels``)."""
+        return replace(self.source.capture(self.numbers[i], self.max_pixels), exposure=self.exposure)
 
 
 @dataclass
@@ -154,12 +171,13 @@ class _Fields:
         return os.path.normpath(p)
 
 
-def _capture(f: _Fields, base: str) -> Capture:
+def _capture(f: _Fields, base: str, max_pixels: int) -> Capture:
     color_path, depth_path = f.path("color", base), f.path("depth", base)
     intr = f.vector("intrinsics", 4)
     intrinsics = Intrinsics(*intr)
     intrinsics.validate(f.file, f.name("intrinsics"))
     exposure = _exposure(f)
+    distortion = _distortion(f, None)
     pose = np.eye(4)
     if f.has("pose"):
         try:
@@ -176,27 +194,42 @@ def _capture(f: _Fields, base: str) -> Capture:
         depth_path=depth_path,
     )
     capture.validate(f.file)
-    return capture
+    return fit_capture(undistort(capture, distortion), max_pixels)
 
 
 def _exposure(f: _Fields) -> float | None:
     return None if f.table.get("exposure", 1.0) == "auto" else f.number("exposure", 1.0, positive=True)
 
 
-def _sequence(f: _Fields, base: str) -> Sequence:
-    if not f.has("path") or not isinstance(f.table["path"], str):
-        raise f.error("path", "missing: the sequence folder")
-    folder = os.path.normpath(os.path.join(base, f.table["path"]))
-    frames = load_sequence(folder, f.number("max_dt", 0.02, positive=True))
+def _distortion(f: _Fields, default: tuple | None) -> tuple | None:
+    """``distortion``: OpenCV ``[k1, k2, p1, p2, k3]``, a preset name or ``"none"``; else ``default``."""
+    value = f.table.get("distortion")
+    if value is None:
+        return default
+    if isinstance(value, str):
+        if value != "none" and value not in TUM_DISTORTION:
+            raise f.error("distortion", f"unknown preset {value!r}; presets: {sorted(TUM_DISTORTION)} or 'none'")
+        return None if value == "none" else TUM_DISTORTION[value]
+    return validate_distortion(f.vector("distortion", 5), f.file, f.name("distortion"))
+
+
+def _image_pair_source(f: _Fields, folder: str, layout: str) -> ImagePairSource:
+    """A TUM or plain folder: intrinsics and distortion from a preset, a list, or camera.txt."""
+    if not os.path.isdir(folder):
+        raise InputError(folder, f.name("path"), "sequence folder not found")
+    max_dt = f.number("max_dt", 0.02, positive=True)
+    frames = load_tum_sequence(folder, max_dt) if layout == "tum" else load_folder_sequence(folder)
     camera_file = os.path.join(folder, "camera.txt")
-    intrinsics, depth_scale = read_camera_file(camera_file) if os.path.isfile(camera_file) else (None, None)
+    intrinsics, depth_scale, distortion = None, None, None
+    if os.path.isfile(camera_file):
+        (intrinsics, depth_scale), distortion = read_camera_file(camera_file), read_camera_distortion(camera_file)
     value = f.table.get("intrinsics")
     if isinstance(value, str):
         if value not in TUM_INTRINSICS:
             raise f.error("intrinsics", f"unknown preset {value!r}; presets: {sorted(TUM_INTRINSICS)}")
-        intrinsics = TUM_INTRINSICS[value]
+        intrinsics, distortion = TUM_INTRINSICS[value], TUM_DISTORTION[value]
     elif value is not None:
-        intrinsics = Intrinsics(*f.vector("intrinsics", 4))
+        intrinsics, distortion = Intrinsics(*f.vector("intrinsics", 4)), None
         intrinsics.validate(f.file, f.name("intrinsics"))
     if intrinsics is None:
         raise f.error(
@@ -204,10 +237,37 @@ def _sequence(f: _Fields, base: str) -> Sequence:
             f"missing: give a preset {sorted(TUM_INTRINSICS)}, [fx, fy, cx, cy], or put a camera.txt in {folder}",
         )
     depth_scale = f.number("depth_scale", depth_scale or 5000.0, positive=True)
+    return ImagePairSource(frames, intrinsics, depth_scale, _distortion(f, distortion))
+
+
+def _sequence(f: _Fields, base: str, max_pixels: int) -> Sequence:
+    if not f.has("path") or not isinstance(f.table["path"], str):
+        raise f.error("path", "missing: the sequence folder or .r3d file")
+    folder = os.path.normpath(os.path.join(base, f.table["path"]))
+    if not os.path.exists(folder):
+        raise InputError(folder, f.name("path"), "not found")
+    layout = f.table.get("layout", detect_layout(folder))
+    if layout not in LAYOUTS:
+        raise f.error("layout", f"expected one of {list(LAYOUTS)}, got {layout!r}")
+    if layout in ("tum", "folder"):
+        source = _image_pair_source(f, folder, layout)
+    else:
+        own = ("intrinsics", "max_dt", "depth_scale") if layout == "record3d" else ("intrinsics", "max_dt")
+        for key in own + (("distortion",) if layout != "open3d" else ()):
+            if f.has(key):
+                raise f.error(
+                    key, f"not used with layout {layout!r}: it carries its own calibration (docs/captures.md)"
+                )
+        scale = f.number("depth_scale", 1.0, positive=True) if f.has("depth_scale") else None
+        source = open_layout(layout, folder, scale)
+        if layout == "open3d":
+            source.distortion = _distortion(f, None)
+    frames = source.frames
     numbers = list(parse_frame_range(f.table.get("frames", ":"), len(frames), f.file, f.name("frames")))
     selected = [frames[i] for i in numbers]
     if len(selected) > 1 and any(fr.cam_to_world is None for fr in selected):
-        raise f.error("path", f"{folder} has no poses (groundtruth.txt / poses.txt) for a multi-frame range")
+        missing = next(n for n, fr in zip(numbers, selected) if fr.cam_to_world is None)
+        raise f.error("path", f"{folder}: frame {missing} has no pose, and a multi-frame range needs poses")
     for fr in selected:
         if fr.cam_to_world is None:
             fr.cam_to_world = np.eye(4)
@@ -219,7 +279,7 @@ def _sequence(f: _Fields, base: str) -> Sequence:
         if fusion
         else None
     )
-    return Sequence(folder, selected, numbers, intrinsics, depth_scale, _exposure(f), settings)
+    return Sequence(folder, selected, numbers, source, _exposure(f), settings, max_pixels, layout)
 
 
 def _environment(f: _Fields, base: str) -> Environment:
@@ -261,16 +321,42 @@ def _object(f: _Fields, base: str) -> VirtualObject:
     path = f.path("mesh", base)
     scale = f.table.get("scale", 1.0)
     scale = f.vector("scale", 3) if isinstance(scale, list) else f.number("scale", 1.0, positive=True)
-    to_world = object_transform(f.vector("translate", 3, (0, 0, 0)), f.vector("rotate", 3, (0, 0, 0)), scale)
+    placement = Placement(f.vector("translate", 3, (0, 0, 0)), f.vector("rotate", 3, (0, 0, 0)), scale)
     label = f.table.get("name", f.prefix)
     if not isinstance(label, str):
         raise f.error("name", f"expected a string, got {label!r}")
-    mat = _material(_Fields(f.file, f"{f.prefix}.material", f.table.get("material", {}), "material"), base)
-    obj = VirtualObject(
-        shape=mesh_shape(path, to_world, f.name("mesh")), material=mat, name=f.prefix, source=f.file, label=label
-    )
-    load_shape(obj)  # empty / unreadable meshes fail now, before rendering
+    parts, own_materials = mesh_parts(path, placement.matrix(), f.name("mesh"))
+    if f.has("material") or not own_materials:
+        mat = _material(_Fields(f.file, f"{f.prefix}.material", f.table.get("material", {}), "material"), base)
+        for part in parts:
+            part.material = mat
+    overrides = f.table.get("primitive", [])
+    if not isinstance(overrides, list):
+        raise f.error("primitive", "use [[object.primitive]] tables")
+    for k, table in enumerate(overrides):
+        _primitive_override(_Fields(f.file, f"{f.prefix}.primitive[{k}]", table, "primitive"), base, parts)
+    obj = VirtualObject(parts, name=f.prefix, source=f.file, label=label, placement=placement, mesh=path)
+    load_shapes(obj)  # empty / unreadable meshes fail now, before rendering
     return obj
+
+
+def _primitive_override(f: _Fields, base: str, parts: list) -> None:
+    """``[[object.primitive]]``: the material of one part, chosen by ``index`` or ``name``."""
+    if f.has("index") == f.has("name"):
+        raise f.error("index", "give exactly one of 'index' (the primitive's position) or 'name'")
+    if f.has("index"):
+        i = f.number("index", integer=True, minimum=0)
+        if i >= len(parts):
+            raise f.error("index", f"the mesh has {len(parts)} primitive(s): 0..{len(parts) - 1}")
+        chosen = parts[i]
+    else:
+        matches = [p for p in parts if p.name == f.table["name"]]
+        if not matches:
+            raise f.error("name", f"no primitive named {f.table['name']!r}; primitives: {[p.name for p in parts]}")
+        chosen = matches[0]
+    if not f.has("material"):
+        raise f.error("material", "missing: the primitive's [object.primitive.material] table")
+    chosen.material = _material(_Fields(f.file, f.name("material"), f.table["material"], "material"), base)
 
 
 def _read_toml(path: str) -> tuple[dict, str]:
@@ -280,9 +366,14 @@ def _read_toml(path: str) -> tuple[dict, str]:
         raise InputError(path, None, "scene file not found")
     try:
         with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
+            doc = tomllib.loads(fh.read().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise InputError(path, f"byte {exc.start}", "not UTF-8 text") from exc
+    except RecursionError as exc:
+        raise InputError(path, "TOML", "arrays or tables nested too deep") from exc
     except tomllib.TOMLDecodeError as exc:
-        raise InputError(path, None, f"invalid TOML: {exc}") from exc
+        message, _, where = str(exc).partition(" (at ")  # "... (at line 3, column 5)"
+        raise InputError(path, where.rstrip(")") or "TOML", f"invalid TOML: {message}") from exc
     _Fields(path, "", doc, "")
     if "envmap" not in doc:
         raise InputError(path, "envmap", "missing table")
@@ -311,14 +402,15 @@ def load_scene(path: str | os.PathLike) -> Scene:
     doc, base = _read_toml(path)
     if ("capture" in doc) == ("sequence" in doc):
         raise InputError(path, "capture", "give exactly one of [capture] (one RGB-D image) or [sequence]")
+    r = _Fields(path, "render", doc.get("render", {}), "render")
+    max_pixels = r.number("max_pixels", DEFAULT_MAX_PIXELS, integer=True, minimum=1)
     sequence = None
     if "sequence" in doc:
-        sequence = _sequence(_Fields(path, "sequence", doc["sequence"], "sequence"), base)
+        sequence = _sequence(_Fields(path, "sequence", doc["sequence"], "sequence"), base, max_pixels)
         capture = sequence.capture(0)
     else:
-        capture = _capture(_Fields(path, "capture", doc["capture"], "capture"), base)
+        capture = _capture(_Fields(path, "capture", doc["capture"], "capture"), base, max_pixels)
     environment, objects = _environment_and_objects(path, doc, base)
-    r = _Fields(path, "render", doc.get("render", {}), "render")
     trace = TraceSettings(
         aa=r.number("aa", 4, integer=True, minimum=1),
         secondary=r.number("secondary", 4, integer=True, minimum=1),

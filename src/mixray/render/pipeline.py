@@ -36,6 +36,11 @@ class Frame:
 
 
 class Renderer:
+    """The per-scene set-up, kept across frames, seeds and edits: what depends only on the
+    environment (sampler, table, bands, glossy maps), on the objects (the virtual scene) or
+    on the capture (real-world map, exposure, real geometry) is built once and rebuilt
+    only when that input changes (``set_capture``, ``set_environment``, the object edits)."""
+
     def __init__(self, scene, env_source: str = "table", surface: Surface | None = None):
         """``scene``: an ``io.scene_file.Scene``; ``env_source``: "table" (the precomputed
         importance table) or "fresh" (independent samples of the continuous density, the
@@ -43,51 +48,74 @@ class Renderer:
         map), by default the single-frame map of ``scene.capture``."""
         backend.ensure_variant()
         self.scene = scene
+        self.env_source = env_source
         self.setup_timings: dict[str, float] = {}
         with stage_timer(self.setup_timings, "real_world_map"):
             self.realmap = RealWorldMap(scene.capture, scene.march, surface)
-        with stage_timer(self.setup_timings, "environment_table"):
+        self._build_environment(self.setup_timings)
+        with stage_timer(self.setup_timings, "virtual_scene"):
+            self.virtual = VirtualScene(scene.objects)
+        self._build_capture_stages(scene.capture.exposure, self.setup_timings)
+
+    def _build_environment(self, timings: dict) -> None:
+        """Sampler, table, bands and glossy maps of ``scene.environment``."""
+        scene = self.scene
+        with stage_timer(timings, "environment_table"):
             self.sampler = EnvSampler(scene.environment)
             # A sun gets its own strata of the table and its own buffers (E_sun_*), left
             # unfiltered; not with fresh samples, whose count of sun samples per pixel varies.
-            self.sun_luminance = detect_sun(scene.environment.radiance) if env_source == "table" else None
+            self.sun_luminance = detect_sun(scene.environment.radiance) if self.env_source == "table" else None
             self.table = self.sampler.table(
                 seed=scene.trace.seed, sun_luminance=self.sun_luminance, strata=scene.trace.aa * scene.trace.secondary
             )
-            self.env = self.table if env_source == "table" else self.sampler
-        with stage_timer(self.setup_timings, "environment_band"):
+            self.env = self.table if self.env_source == "table" else self.sampler
+        with stage_timer(timings, "environment_band"):
             radiance = scene.environment.radiance
             power = environment_power(radiance)
             self.env_band = power_band(power)
-            direct_light = filtered_direct_light(radiance, power, self.table, self.sun_luminance)
-            # Per Phong exponent of the scene: the lobe's unoccluded expectation from its
-            # first moment (the filter's demodulator for L_glossy).
-            self.glossy_maps = {
-                n: GlossyMap(scene.environment, n)
-                for n in {m.exponent for o in scene.objects for m in o.materials if m.glossy}
-            }
-        self.filter = AxisAlignedFilter(
-            self.realmap.shape_hw,
-            scene.capture.intrinsics,
-            scene.capture.cam_to_world[:3, 3],
-            direct_light,
-            self.env_band,
-            tuple(self.glossy_maps),
-            FilterSettings(),
-        )
-        with stage_timer(self.setup_timings, "virtual_scene"):
-            self.virtual = VirtualScene(scene.objects)
-        with stage_timer(self.setup_timings, "exposure"):
-            self.exposure = scene.capture.exposure
+            self.direct_light = filtered_direct_light(radiance, power, self.table, self.sun_luminance)
+            self.glossy_maps: dict = {}
+            self._add_glossy_maps(timings)
+
+    def _add_glossy_maps(self, timings: dict) -> None:
+        """Per Phong exponent of the scene not mapped yet: the lobe's unoccluded expectation
+        from its first moment (the filter's demodulator for L_glossy)."""
+        exponents = {m.exponent for o in self.scene.objects for m in o.materials if m.glossy}
+        for n in sorted(exponents - set(self.glossy_maps)):
+            with stage_timer(timings, "glossy_map"):
+                self.glossy_maps[n] = GlossyMap(self.scene.environment, n)
+
+    def _build_capture_stages(self, exposure: float | None, timings: dict) -> None:
+        """Filter, exposure (estimated where None), real radiance and real geometry of the
+        current real-world map, and the tracer's view of it all."""
+        scene = self.scene
+        self._build_filter()
+        with stage_timer(timings, "exposure"):
+            self.exposure = exposure
             if self.exposure is None:
                 self.exposure = estimate_exposure(scene.capture.color, self.normal_world(), self.table)
             self.cam_radiance = self.realmap.radiance_env_units(self.exposure)
-        with stage_timer(self.setup_timings, "real_geometry"):
+        with stage_timer(timings, "real_geometry"):
             geometry = scene.geometry
             self.real_geometry = None
             if geometry.mode != "screen" or geometry.extend_planes:
                 self.real_geometry = RealGeometry(self.realmap, self.cam_radiance, geometry)
             self.real_world = RealWorld(self.realmap, self.cam_radiance, self.real_geometry)
+        self._build_trace_scene()
+
+    def _build_filter(self) -> None:
+        capture = self.scene.capture
+        self.filter = AxisAlignedFilter(
+            self.realmap.shape_hw,
+            capture.intrinsics,
+            capture.cam_to_world[:3, 3],
+            self.direct_light,
+            self.env_band,
+            tuple(self.glossy_maps),
+            FilterSettings(),
+        )
+
+    def _build_trace_scene(self) -> None:
         self.trace_scene = TraceScene(
             self.realmap,
             self.virtual,
@@ -97,6 +125,48 @@ class Renderer:
             self.sun_luminance,
             self.real_world,
         )
+
+    def set_capture(self, capture, surface: Surface | None = None) -> dict:
+        """A new capture of the same scene (a sequence frame, a new photo): rebuilds what
+        depends on it (map, exposure where the scene leaves it "auto", real geometry) and
+        keeps the environment and virtual set-up; returns the stages' wall times (s)."""
+        timings: dict[str, float] = {}
+        self.scene = replace(self.scene, capture=capture)
+        with stage_timer(timings, "real_world_map"):
+            self.realmap = RealWorldMap(capture, self.scene.march, surface)
+        self._build_capture_stages(capture.exposure, timings)
+        return timings
+
+    def set_environment(self, environment) -> dict:
+        """A new or re-oriented environment map (``render.environment.Environment``): the
+        sampler, table, bands, glossy maps and what reads them; exposure kept, unless the
+        scene's is "auto" (estimated again under the new light). Returns wall times (s)."""
+        timings: dict[str, float] = {}
+        self.scene = replace(self.scene, environment=environment)
+        self._build_environment(timings)
+        self._build_capture_stages(self.scene.capture.exposure, timings)
+        return timings
+
+    def set_exposure(self, exposure: float) -> None:
+        """The camera exposure in use (camera units per unit env radiance, > 0)."""
+        self._build_capture_stages(float(exposure), {})
+
+    def move_object(self, index: int, placement) -> None:
+        """Place object ``index`` anew (``virtual.Placement``), in place: no reload."""
+        self.virtual.move(index, placement)
+
+    def set_objects(self, objects: list) -> dict:
+        """Replace the virtual objects (added, removed, re-materialised): the virtual scene
+        is rebuilt, a new Phong exponent gets its glossy map (timed apart as "glossy_map").
+        Returns wall times (s)."""
+        timings: dict[str, float] = {}
+        self.scene = replace(self.scene, objects=list(objects))
+        self._add_glossy_maps(timings)
+        with stage_timer(timings, "virtual_scene"):
+            self.virtual = VirtualScene(self.scene.objects)
+        self._build_filter()
+        self._build_trace_scene()
+        return timings
 
     def normal_world(self) -> np.ndarray:
         """The real surface's unit normals in the world frame (H x W x 3)."""

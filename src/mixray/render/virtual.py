@@ -37,13 +37,29 @@ class Part:
 
 
 @dataclass
+class Placement:
+    """An object's pose as the scene file gives it: ``translate`` (metres, world),
+    ``rotate`` (XYZ Euler degrees, fixed axes), ``scale`` (a number or three)."""
+
+    translate: tuple = (0.0, 0.0, 0.0)
+    rotate: tuple = (0.0, 0.0, 0.0)
+    scale: float | tuple = 1.0
+
+    def matrix(self) -> np.ndarray:
+        return object_matrix(self.translate, self.rotate, self.scale)
+
+
+@dataclass
 class VirtualObject:
-    """A virtual object: its parts, and names for messages."""
+    """A virtual object: its parts, the placement they were built with (identity for
+    shapes that carry their own ``to_world``), the mesh file, and names for messages."""
 
     parts: list[Part]
     name: str = "object"
     source: str | None = None  # file the object was described in, for errors
     label: str | None = None  # the user's name for it
+    placement: Placement = field(default_factory=Placement)
+    mesh: str | None = None
 
     @classmethod
     def single(cls, shape: dict, material: Material | None = None, **names) -> VirtualObject:
@@ -158,6 +174,24 @@ def load_shapes(obj: VirtualObject) -> list:
     return [load_part(p, obj) for p in obj.parts]
 
 
+@dataclass
+class _RestGeometry:
+    """A mesh part's vertices (V x 3, metres) and normals in its object frame (before placement)."""
+
+    positions: np.ndarray
+    normals: np.ndarray | None
+
+
+def _rest_geometry(params, key: str, placement_matrix: np.ndarray) -> _RestGeometry:
+    """The part's current world geometry taken back through its placement."""
+    inv = np.linalg.inv(placement_matrix)
+    world = np.array(params[f"{key}.vertex_positions"], np.float64).reshape(-1, 3)
+    normals = None
+    if f"{key}.vertex_normals" in params and dr.width(params[f"{key}.vertex_normals"]) == world.size:
+        normals = np.array(params[f"{key}.vertex_normals"], np.float64).reshape(-1, 3) @ placement_matrix[:3, :3]
+    return _RestGeometry(world @ inv[:3, :3].T + inv[:3, 3], normals)
+
+
 class VirtualScene:
     """The virtual geometry, ray traced by Mitsuba (Embree on CPU, OptiX on CUDA)."""
 
@@ -172,6 +206,8 @@ class VirtualScene:
         for k, sid in enumerate(ids):
             object_lut[sid], part_lut[sid] = owners[k][0], k
         self._object_of_id, self._part_of_id = mi.UInt32(object_lut), mi.UInt32(part_lut)
+        self._parts_of = [[k for k, (i, _) in enumerate(owners) if i == j] for j in range(len(objects))]
+        self._rest: dict[int, _RestGeometry] = {}
         mats = [p.material for _, p in owners] or [Material()]
         spec = np.array([m.specular if m.glossy else (0, 0, 0) for m in mats], np.float32)
         self._specular = mi.Color3f(mi.Float(spec[:, 0]), mi.Float(spec[:, 1]), mi.Float(spec[:, 2]))
@@ -182,6 +218,32 @@ class VirtualScene:
     @property
     def empty(self) -> bool:
         return not self.objects
+
+    def move(self, index: int, placement: Placement) -> None:
+        """Give object ``index`` a new placement in place: its meshes' vertices and normals
+        (or an analytic shape's ``to_world``) are rewritten through ``mi.traverse``, so the
+        acceleration structure is refitted and no kernel is recompiled."""
+        obj = self.objects[index]
+        delta = placement.matrix() @ np.linalg.inv(obj.placement.matrix())
+        params = mi.traverse(self.scene)
+        for k in self._parts_of[index]:
+            key = f"part_{k}"
+            if f"{key}.vertex_positions" in params:
+                rest = self._rest.setdefault(k, _rest_geometry(params, key, obj.placement.matrix()))
+                to_world = placement.matrix()
+                linear = to_world[:3, :3]
+                params[f"{key}.vertex_positions"] = mi.Float(
+                    (rest.positions @ linear.T + to_world[:3, 3]).astype(np.float32).ravel()
+                )
+                if rest.normals is not None:
+                    n = rest.normals @ np.linalg.inv(linear)
+                    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+                    params[f"{key}.vertex_normals"] = mi.Float(n.astype(np.float32).ravel())
+            else:
+                current = np.array(params[f"{key}.to_world"].matrix, np.float64).reshape(4, 4)
+                params[f"{key}.to_world"] = mi.ScalarTransform4f((delta @ current).tolist())
+        params.update()
+        obj.placement = placement
 
     def screen_footprint(self, intr, cam_to_world: np.ndarray, shape_hw) -> np.ndarray:
         """Pixels (H x W bool) that a virtual surface may cover: the union of the objects'
