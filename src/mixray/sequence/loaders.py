@@ -18,12 +18,22 @@ import numpy as np
 
 from ..errors import InputError
 from ..render.camera import Intrinsics, pose_to_matrix
+from ..render.capture import Capture, load_color, load_depth
+from ..render.lens import undistort, validate_distortion
+from ..render.resample import fit_capture
 
-# TUM RGB-D published pinhole calibrations (the colour images are not undistorted).
+# TUM RGB-D published pinhole calibrations.
 TUM_INTRINSICS = {
     "freiburg1": Intrinsics(517.3, 516.5, 318.6, 255.3),
     "freiburg2": Intrinsics(520.9, 521.0, 325.1, 249.7),
     "freiburg3": Intrinsics(535.4, 539.2, 320.1, 247.6),
+}
+# Their OpenCV distortion (k1, k2, p1, p2, k3): fr1 / fr2 images are stored distorted (TUM's
+# calibration page, ORB-SLAM2 TUM1.yaml / TUM2.yaml); fr3's were undistorted before release.
+TUM_DISTORTION = {
+    "freiburg1": (0.262383, -0.953104, -0.005358, 0.002628, 1.163314),
+    "freiburg2": (0.231222, -0.784899, -0.003257, -0.000105, 0.917205),
+    "freiburg3": (0.0, 0.0, 0.0, 0.0, 0.0),
 }
 TUM_DEPTH_SCALE = 5000.0  # depth PNG units per metre
 
@@ -42,9 +52,12 @@ def _rows(path: str, columns: int) -> list[tuple[int, list[str]]]:
     if not os.path.isfile(path):
         raise InputError(path, None, "file not found")
     rows = []
-    with open(path) as fh:
-        for number, line in enumerate(fh, 1):
-            line = line.strip()
+    with open(path, "rb") as fh:
+        for number, raw in enumerate(fh, 1):
+            try:
+                line = raw.decode("utf-8").strip()
+            except UnicodeDecodeError as exc:
+                raise InputError(path, f"line {number}", f"not UTF-8 text (byte {exc.start} of the line)") from exc
             if not line or line.startswith("#"):
                 continue
             fields = line.replace(",", " ").split()
@@ -194,7 +207,54 @@ def read_camera_file(path: str) -> tuple[Intrinsics, float | None]:
         raise InputError(path, missing[0], "missing")
     intr = Intrinsics(values["fx"], values["fy"], values["cx"], values["cy"])
     intr.validate(path)
-    return intr, values.get("depth_scale")
+    scale = values.get("depth_scale")
+    if scale is not None and not (np.isfinite(scale) and scale > 0):
+        raise InputError(path, "depth_scale", f"must be a positive number, got {scale}")
+    return intr, scale
+
+
+def read_camera_distortion(path: str) -> tuple[float, ...] | None:
+    """``camera.txt``'s ``dist k1 k2 p1 p2 k3`` line (OpenCV order), or None without one."""
+    for number, f in _rows(path, 2):
+        if f[0] == "dist":
+            try:
+                return validate_distortion([float(x) for x in f[1:]], path, f"line {number}")
+            except ValueError as exc:
+                raise InputError(path, f"line {number}", f"dist: expected 5 numbers, got {f[1:]}") from exc
+    return None
+
+
+@dataclass
+class ImagePairSource:
+    """Frames that are colour / depth image files sharing one registered camera (TUM, plain
+    folders, Open3D): a ``layouts.FrameSource``."""
+
+    frames: list[SequenceFrame]
+    intrinsics: Intrinsics
+    depth_scale: float  # depth image units per metre
+    distortion: tuple[float, ...] | None = None  # OpenCV (k1, k2, p1, p2, k3), undone at load
+    size: tuple[int, int] | None = None  # (width, height) the layout declares, checked at load
+    declared_in: str | None = None  # the file declaring ``size``
+
+    def capture(self, k: int, max_pixels: int | None) -> Capture:
+        """Frame ``k``: loaded, validated, undistorted, then fitted to ``max_pixels``."""
+        f = self.frames[k]
+        capture = Capture(
+            color=load_color(f.color_path),
+            depth_m=load_depth(f.depth_path, self.depth_scale),
+            intrinsics=self.intrinsics,
+            cam_to_world=np.eye(4) if f.cam_to_world is None else f.cam_to_world,
+            color_path=f.color_path,
+            depth_path=f.depth_path,
+        )
+        capture.validate(f.depth_path)
+        if self.size is not None and capture.shape[::-1] != tuple(self.size):
+            raise InputError(
+                f.color_path,
+                "capture.color",
+                f"is {capture.shape[1]}x{capture.shape[0]} but {self.declared_in} declares {self.size[0]}x{self.size[1]}",
+            )
+        return fit_capture(undistort(capture, self.distortion), max_pixels)
 
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".exr", ".tif", ".tiff")
@@ -233,7 +293,8 @@ def load_folder_sequence(folder: str) -> list[SequenceFrame]:
 
 
 def load_sequence(folder: str, max_difference: float = 0.02) -> list[SequenceFrame]:
-    """TUM layout (associations.txt or rgb.txt + depth.txt) or a plain color/ + depth/ folder."""
+    """TUM layout (associations.txt or rgb.txt + depth.txt) or a plain color/ + depth/ folder
+    (``layouts.detect_layout`` also tells Record3D, Open3D and ScanNet apart)."""
     if not os.path.isdir(folder):
         raise InputError(folder, None, "sequence folder not found")
     if any(os.path.isfile(os.path.join(folder, n)) for n in ("associations.txt", "rgb.txt")):
