@@ -13,4 +13,5 @@ class InputError(ValueError):
         self.field = field
         self.message = message
         where = ": ".join(p for p in (self.file, self.field) if p)
-        super().__init__(f"{where}: {message}" if where else message)
+        text = f"{where}: {message}" if where else message
+        super().__init__(text.replace("\r", "\\r").replace("\n", "\\n"))  # one line, whatever the names hold

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
-from ..io.images import read_image, srgb_to_linear
+from ..io.images import read_image, read_linear_rgb
 from .camera import Intrinsics
 
 
@@ -66,17 +66,7 @@ class Capture:
 
 def load_color(path: str) -> np.ndarray:
     """Colour image as H x W x 3 float32 linear values (8/16-bit sRGB decoded, EXR as is)."""
-    img = read_image(path, "capture.color")
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
-    if img.ndim != 3 or img.shape[2] < 3:
-        raise InputError(path, "capture.color", f"expected an RGB image, got shape {img.shape}")
-    img = img[..., :3]
-    if img.dtype == np.uint8:
-        return srgb_to_linear(img.astype(np.float32) / 255.0)
-    if img.dtype == np.uint16:
-        return srgb_to_linear(img.astype(np.float32) / 65535.0)
-    return img.astype(np.float32)
+    return read_linear_rgb(path, "capture.color")[0]
 
 
 def load_depth(path: str, depth_scale: float) -> np.ndarray:

@@ -18,7 +18,7 @@ the table gives it whole strata of each pixel's samples (``EnvSampler.table``).
 
 from __future__ import annotations
 
-import os
+import warnings
 from dataclasses import dataclass
 
 import drjit as dr
@@ -26,6 +26,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..errors import InputError
+from ..io.images import read_linear_rgb
 from .camera import rotate
 
 TABLE_SIZE = 4096
@@ -105,16 +106,21 @@ def make_environment(radiance: np.ndarray, rotation=(0, 0, 0), scale: float = 1.
     return Environment(radiance * np.float32(scale), env_to_world, path)
 
 
+class LDRPanoramaWarning(UserWarning):
+    """An environment map from an integer-coded (display-referred) image."""
+
+
 def load_environment(path: str, rotation=(0, 0, 0), scale: float = 1.0) -> Environment:
-    """Read an equirectangular .hdr/.exr radiance map."""
-    if not os.path.isfile(path):
-        raise InputError(path, "envmap.path", "file not found")
-    try:
-        radiance = np.array(
-            mi.Bitmap(path).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32, srgb_gamma=False)
+    """Read an equirectangular radiance map: .hdr / .exr as stored, or an 8/16-bit panorama
+    (PNG, JPEG) sRGB-decoded, with a warning that its light is clipped at white."""
+    radiance, clipped = read_linear_rgb(path, "envmap.path")
+    if clipped:
+        warnings.warn(
+            f"{path}: envmap.path: an 8/16-bit panorama clips the light at white (the sun and bright "
+            "sources lose their energy); use an .hdr or .exr map for correct lighting",
+            LDRPanoramaWarning,
+            stacklevel=2,
         )
-    except Exception as exc:
-        raise InputError(path, "envmap.path", f"cannot read HDR image: {exc}") from exc
     return make_environment(radiance, rotation, scale, path)
 
 

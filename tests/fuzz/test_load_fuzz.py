@@ -1,0 +1,120 @@
+"""Parse and load under hostile inputs: one strategy and one property per format. Every
+case loads, or ends in an InputError whose message is one line naming the file (and the
+field or offset): never another exception."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import mixray
+from mixray.render.capture import load_color, load_depth
+from mixray.render.environment import load_environment
+from mixray.sequence.loaders import read_camera_file
+
+from .cases import CaseFolder, check_case
+from .conftest import cases
+from .files import SIZES, base_files, base_scene, toml_document, tum_folder
+from .mutations import mutated, text_lines_mutated
+from .scenes import scene_case
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    return CaseFolder(str(tmp_path_factory.mktemp("fuzz")))
+
+
+def file_case(names):
+    """(name, bytes): one of the base files ``names``, mutated."""
+    files = base_files(SIZES[0])
+    return st.sampled_from(names).flatmap(lambda n: mutated(files[n], os.path.splitext(n)[1]).map(lambda b: (n, b)))
+
+
+@settings(max_examples=cases(250))
+@given(case=file_case(["rgb.png", "rgb.jpg", "rgb.exr"]))
+def test_color_image(folder, case):
+    name, data = case
+    path = os.path.join(folder.fresh({name: data}), name)
+    check_case("color", lambda: load_color(path))
+
+
+@settings(max_examples=cases(200))
+@given(case=file_case(["depth.png", "depth.exr", "depth_zero.png"]))
+def test_depth_image(folder, case):
+    name, data = case
+    path = os.path.join(folder.fresh({name: data}), name)
+    check_case("depth", lambda: load_depth(path, 5000.0))
+
+
+@settings(max_examples=cases(250))
+@given(case=file_case(["env.hdr", "env.exr", "env_ldr.png", "env_black.hdr"]))
+def test_environment_map(folder, case):
+    name, data = case
+    path = os.path.join(folder.fresh({name: data}), name)
+    check_case("environment", lambda: load_environment(path))
+
+
+@settings(max_examples=cases(700))
+@given(case=scene_case())
+def test_scene_file(folder, case):
+    """The whole scene: TOML values, every file it names (meshes included), their variants."""
+    files, scene = case
+    path = os.path.join(folder.fresh(files), scene)
+    check_case("scene", lambda: mixray.load_scene(path))
+
+
+MESHES = ["tetra.ply", "tetra_bin.ply", "tetra.obj", "zero_area.ply", "zero_area.obj", "nan.ply"]
+
+
+@settings(max_examples=cases(300))
+@given(
+    mesh=st.sampled_from(MESHES).flatmap(
+        lambda n: mutated(base_files()[n], os.path.splitext(n)[1]).map(lambda b: (n, b))
+    )
+)
+def test_mesh_in_scene(folder, mesh):
+    """PLY and OBJ files, loaded as a scene's object (the scene itself valid)."""
+    name, data = mesh
+    doc = base_scene()
+    doc["object"][0]["mesh"] = name
+    files = {**base_files(), name: data, "scene.toml": toml_document(doc).encode()}
+    path = os.path.join(folder.fresh(files), "scene.toml")
+    check_case("mesh", lambda: mixray.load_scene(path))
+
+
+LISTS = ["rgb.txt", "depth.txt", "groundtruth.txt", "camera.txt", "associations.txt"]
+
+
+@st.composite
+def tum_case(draw):
+    """A TUM folder (with or without associations.txt) with one list file mutated."""
+    files = tum_folder()
+    if draw(st.booleans()):
+        del files["associations.txt"]
+    name = draw(st.sampled_from([n for n in LISTS if n in files]))
+    files[name] = draw(text_lines_mutated(files[name].decode()))
+    return files
+
+
+@settings(max_examples=cases(300))
+@given(files=tum_case())
+def test_tum_sequence(folder, files):
+    """TUM lists and camera.txt, read as a scene's [sequence]: the lists' errors name the
+    file and, where a line is at fault, the line."""
+    doc = base_scene()
+    del doc["capture"]
+    doc["sequence"] = {"path": "seq", "frames": "0:2"}
+    tree = {**{f"seq/{k}": v for k, v in files.items()}, **base_files(), "scene.toml": toml_document(doc).encode()}
+    path = os.path.join(folder.fresh(tree), "scene.toml")
+    check_case("tum", lambda: mixray.load_scene(path), needs_field=False)
+
+
+@settings(max_examples=cases(100))
+@given(data=st.deferred(lambda: text_lines_mutated(tum_folder()["camera.txt"].decode())))
+def test_camera_file(folder, data):
+    """camera.txt alone: intrinsics and depth_scale lines."""
+    path = os.path.join(folder.fresh({"camera.txt": data}), "camera.txt")
+    check_case("camera.txt", lambda: read_camera_file(path), needs_field=False)
