@@ -17,6 +17,7 @@ from .. import backend
 from ..errors import InputError
 from ..render.camera import Intrinsics, pose_to_matrix
 from ..render.capture import Capture, load_color, load_depth
+from ..render.culling import CullSettings
 from ..render.environment import Environment, load_environment, up_yaw_matrix
 from ..render.lens import undistort, validate_distortion
 from ..render.materials import Material
@@ -55,7 +56,8 @@ SCHEMA = {
         "max_dt",
     },
     "envmap": {"path", "rotation", "up", "yaw", "scale"},
-    "object": {"mesh", "translate", "rotate", "scale", "material", "name", "primitive"},
+    "object": {"mesh", "translate", "rotate", "scale", "material", "name", "primitive", "keyframe"},
+    "keyframe": {"frame", "translate", "rotate", "scale"},
     "primitive": {"index", "name", "material"},
     "material": {"type", "albedo", "texture", "exponent", "specular"},
     "render": {
@@ -69,6 +71,8 @@ SCHEMA = {
         "real_geometry",
         "extend_planes",
         "max_pixels",
+        "cull",
+        "cull_tolerance",
     },
 }
 
@@ -101,6 +105,7 @@ class Scene:
     path: str | None = None
     sequence: Sequence | None = None
     geometry: GeometrySettings = field(default_factory=GeometrySettings)
+    cull: CullSettings = field(default_factory=CullSettings)
 
 
 class _Fields:
@@ -336,8 +341,27 @@ def _object(f: _Fields, base: str) -> VirtualObject:
     for k, table in enumerate(overrides):
         _primitive_override(_Fields(f.file, f"{f.prefix}.primitive[{k}]", table, "primitive"), base, parts)
     obj = VirtualObject(parts, name=f.prefix, source=f.file, label=label, placement=placement, mesh=path)
+    obj.keyframes = _keyframes(f, placement)
     load_shapes(obj)  # empty / unreadable meshes fail now, before rendering
     return obj
+
+
+def _keyframes(f: _Fields, base: Placement) -> tuple:
+    """``[[object.keyframe]]``: (frame, Placement) in frame order, each key the object's own
+    placement where the keyframe leaves it out."""
+    tables = f.table.get("keyframe", [])
+    if not isinstance(tables, list):
+        raise f.error("keyframe", "use [[object.keyframe]] tables")
+    keys = {}
+    for k, table in enumerate(tables):
+        kf = _Fields(f.file, f"{f.prefix}.keyframe[{k}]", table, "keyframe")
+        frame = kf.number("frame", integer=True, minimum=0)
+        if frame in keys:
+            raise kf.error("frame", f"frame {frame} has two keyframes")
+        scale = kf.table.get("scale", base.scale)
+        scale = kf.vector("scale", 3) if isinstance(scale, list) else kf.number("scale", base.scale, positive=True)
+        keys[frame] = Placement(kf.vector("translate", 3, base.translate), kf.vector("rotate", 3, base.rotate), scale)
+    return tuple(sorted(keys.items()))
 
 
 def _primitive_override(f: _Fields, base: str, parts: list) -> None:
@@ -432,4 +456,8 @@ def load_scene(path: str | os.PathLike) -> Scene:
     if not isinstance(planes, bool):
         raise r.error("extend_planes", f"expected true or false, got {planes!r}")
     geometry = GeometrySettings(mode=mode, extend_planes=planes)
-    return Scene(capture, environment, objects, trace, march, path, sequence, geometry)
+    cull = r.table.get("cull", CullSettings.enabled)
+    if not isinstance(cull, bool):
+        raise r.error("cull", f"expected true or false, got {cull!r}")
+    cull_settings = CullSettings(enabled=cull, tolerance=r.number("cull_tolerance", CullSettings.tolerance, positive=True))
+    return Scene(capture, environment, objects, trace, march, path, sequence, geometry, cull_settings)

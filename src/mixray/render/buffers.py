@@ -199,6 +199,29 @@ Buffers = dataclasses.make_dataclass(
 )
 
 
+def untraced(name: str) -> float | int:
+    """The value an untraced pixel's buffer holds (culled, or outside a tile): a real pixel
+    with no samples: M and real_fraction 1, no occluder (distances +inf), all else 0."""
+    if name in ("M", "real_fraction"):
+        return 1.0
+    if SPECS[name].dtype == "uint32":
+        return 0
+    return float("inf") if name.startswith("dist_") else 0.0
+
+
+def scatter_to_frame(buffers, pixels, n_pixels: int):
+    """Whole-frame Buffers (``n_pixels`` lanes) from those of the traced ``pixels``
+    (mi.UInt32, one lane each), the others at their ``untraced`` value."""
+    out = {}
+    for name, value in buffers.as_dict().items():
+        frame = dr.full(type(value), untraced(name), n_pixels)
+        dr.scatter(frame, value, pixels)
+        out[name] = frame
+    frame_buffers = Buffers(**out)
+    dr.eval(frame_buffers)
+    return frame_buffers
+
+
 def to_numpy(x, shape_hw, dtype=np.float32) -> np.ndarray:
     """Dr.Jit per-pixel array (scalar or 3-vector) -> H x W (x 3) NumPy array."""
     if dr.depth_v(x) > 1:

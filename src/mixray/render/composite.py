@@ -37,21 +37,25 @@ class Layers:
     matte: np.ndarray  # H x W x 3, the guarded E_rv / E_r (1 where no real surface is seen)
 
 
-def irradiance_ratio(buffers) -> np.ndarray:
-    """Guarded E_rv / E_r per channel (H x W x 3) of NumPy ``Buffers``; 1 where no real surface is seen."""
+def irradiance_ratio(buffers, influence: np.ndarray | None = None) -> np.ndarray:
+    """Guarded E_rv / E_r per channel (H x W x 3) of NumPy ``Buffers``; 1 where no real
+    surface is seen and outside ``influence`` (H x W bool: culled pixels, ``render.culling``)."""
     e_r = buffers.E_dir_r + buffers.E_ind_r
     e_rv = buffers.E_dir_rv + buffers.E_ind_rv
     real = buffers.M > 0
+    if influence is not None:
+        real = real & influence
     floor = GUARD_FRACTION * (float(e_r[real].mean()) if real.any() else 1.0) + 1e-12
     ratio = 1.0 + (e_rv - e_r) / np.maximum(e_r, floor)
     return np.where(real[..., None], ratio, 1.0).astype(np.float32)
 
 
-def composite(buffers, l_cam: np.ndarray, exposure: float) -> tuple[np.ndarray, Layers]:
+def composite(buffers, l_cam: np.ndarray, exposure: float, influence=None) -> tuple[np.ndarray, Layers]:
     """(composite H x W x 3 in camera units, its layers) of NumPy ``Buffers`` over the plate
-    ``l_cam`` (camera units); ``exposure``: camera units per unit of env radiance."""
+    ``l_cam`` (camera units); ``exposure``: camera units per unit of env radiance;
+    ``influence``: where given (H x W bool), the pixels the matte is taken from (elsewhere 1)."""
     m = buffers.M[..., None]
-    matte = irradiance_ratio(buffers)
+    matte = irradiance_ratio(buffers, influence)
     virtual = exposure * (buffers.k_V / np.pi * (buffers.E_dir_v + buffers.E_ind_v) + buffers.L_glossy)
     virtual_rgb = (1 - m) * virtual
     layers = Layers(np.concatenate([virtual_rgb, 1 - m], axis=-1).astype(np.float32), matte)

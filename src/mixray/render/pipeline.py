@@ -14,11 +14,20 @@ from ..timing import stage_timer
 from . import tracer
 from .buffers import Buffers, to_numpy_buffers
 from .composite import Layers, composite, estimate_exposure
+from .culling import ConeRadiance, CullInputs, CullRegion, cull_region, full_region
 from .environment import EnvSampler
-from .filtering import AxisAlignedFilter, FilterSettings, GlossyMap, filtered_direct_light
+from .filtering import (
+    FILL_RADIUS_PX,
+    AxisAlignedFilter,
+    FilterSettings,
+    GlossyMap,
+    IrradianceMap,
+    filtered_direct_light,
+)
 from .realgeometry import RealGeometry, RealWorld
 from .realworld import RealWorldMap, Surface
 from .spectrum import detect_sun, environment_power, power_band
+from .temporal import TemporalAccumulator, View
 from .tracer import TraceScene, TraceSettings
 from .virtual import VirtualScene
 
@@ -32,6 +41,7 @@ class Frame:
     filter_aovs: dict[str, np.ndarray]  # band_<buffer> (rad / m), sigma_px_<buffer>
     exposure: float
     timings_s: dict[str, float] = field(default_factory=dict)
+    culled: np.ndarray | None = None  # H x W bool: pixels left to the plate by influence culling
     settings: dict = field(default_factory=dict)
 
 
@@ -50,6 +60,7 @@ class Renderer:
         self.scene = scene
         self.env_source = env_source
         self.setup_timings: dict[str, float] = {}
+        self._region = None  # (what it depends on, CullRegion)
         with stage_timer(self.setup_timings, "real_world_map"):
             self.realmap = RealWorldMap(scene.capture, scene.march, surface)
         self._build_environment(self.setup_timings)
@@ -69,6 +80,9 @@ class Renderer:
                 seed=scene.trace.seed, sun_luminance=self.sun_luminance, strata=scene.trace.aa * scene.trace.secondary
             )
             self.env = self.table if self.env_source == "table" else self.sampler
+        with stage_timer(timings, "cone_table"):
+            self.cones = ConeRadiance(scene.environment)
+            self.irradiance_max = IrradianceMap(self.table).max
         with stage_timer(timings, "environment_band"):
             radiance = scene.environment.radiance
             power = environment_power(radiance)
@@ -102,6 +116,34 @@ class Renderer:
                 self.real_geometry = RealGeometry(self.realmap, self.cam_radiance, geometry)
             self.real_world = RealWorld(self.realmap, self.cam_radiance, self.real_geometry)
         self._build_trace_scene()
+
+    def cull_region(self) -> CullRegion:
+        """The pixels the objects can change (``render.culling``), traced with the filter's
+        reach around them; every pixel when there is no object. Kept until the capture, the
+        environment, the exposure or an object changes."""
+        key = (id(self.realmap), id(self.cones), id(self.virtual), self.virtual.version, self.exposure)
+        if self._region is None or self._region[0] != key:
+            self._region = (key, self._compute_cull_region())
+        return self._region[1]
+
+    def _compute_cull_region(self) -> CullRegion:
+        shape = self.realmap.shape_hw
+        if self.virtual.empty:
+            return full_region(shape)
+        rm = self.realmap
+        inputs = CullInputs(
+            position=np.stack([np.asarray(c) for c in rm.position_world], -1),
+            normal=np.stack([np.asarray(c) for c in rm.normal_world], -1),
+            plate=self.scene.capture.color,
+            exposure=float(self.exposure),
+            real_radiance_max=float(self.scene.capture.color.max() / self.exposure),
+            cones=self.cones,
+            irradiance_max=self.irradiance_max,
+            spheres=self.virtual.bounding_spheres(),
+            footprint=self.virtual.screen_footprint(rm.intr, rm.cam_to_world, shape),
+        )
+        reach = self.filter.settings.max_radius_px + FILL_RADIUS_PX
+        return cull_region(inputs, self.scene.cull, reach)
 
     def _build_filter(self) -> None:
         capture = self.scene.capture
@@ -181,10 +223,10 @@ class Renderer:
             self.scene.trace, **{k: v for k, v in dict(seed=seed, aa=aa, secondary=secondary).items() if v is not None}
         )
 
-    def trace(self, settings: TraceSettings, profile: dict | None = None) -> Buffers:
+    def trace(self, settings: TraceSettings, profile: dict | None = None, pixels=None) -> Buffers:
         """The two-mode tracer's per-pixel buffers, as Dr.Jit arrays (what ``render`` hands
-        the filter stage)."""
-        return tracer.trace(self.trace_scene, settings, profile)
+        the filter stage); ``pixels``: the row-major pixel indices to trace (default all)."""
+        return tracer.trace(self.trace_scene, settings, profile, pixels)
 
     def render(
         self,
@@ -193,30 +235,46 @@ class Renderer:
         aa: int | None = None,
         secondary: int | None = None,
         profile: dict | None = None,
+        cull: bool | None = None,
+        history: TemporalAccumulator | None = None,
     ) -> Frame:
         """One frame; ``profile``: where given, the tracer's and the filter's sections' wall
-        times (s) are added to it (``bench --profile``)."""
+        times (s) are added to it (``bench --profile``); ``cull``: trace only where the
+        objects can change the picture (``render.culling``; default: the scene's setting);
+        ``history``: a sequence's temporal stage, which accumulates the buffers over the frames
+        it was given before and narrows the filter with their sample count (``render.temporal``)."""
         settings = self.trace_settings(seed, aa, secondary)
         timings: dict[str, float] = {}
+        with stage_timer(timings, "cull"):
+            region = self.cull_region() if (self.scene.cull.enabled if cull is None else cull) else None
         with stage_timer(timings, "trace"):
-            device_buffers = self.trace(settings, profile)
+            device_buffers = self.trace(settings, profile, None if region is None else region.traced)
             buffers = to_numpy_buffers(device_buffers, self.realmap.shape_hw)
+        traced, spp = buffers, None
+        if history is not None:
+            with stage_timer(timings, "temporal"):
+                view = View(self.scene.capture.intrinsics, self.scene.capture.cam_to_world)
+                placements = [o.placement.matrix() for o in self.virtual.objects]
+                buffers, spp = history(traced, view, settings.aa * settings.secondary, placements)
+                device_buffers = buffers
         aovs: dict[str, np.ndarray] = {}
         with stage_timer(timings, "filter"):
             fbuf = buffers
             if filtered:  # the filter reads the tracer's buffers where they are
-                smoothed, aovs = self.filter(device_buffers, profile)
+                smoothed, aovs = self.filter(device_buffers, profile, spp)
                 fbuf = replace(buffers, **smoothed)
         with stage_timer(timings, "composite"):
-            image, layers = composite(fbuf, self.scene.capture.color, self.exposure)
+            influence = None if region is None else region.influence
+            image, layers = composite(fbuf, self.scene.capture.color, self.exposure, influence)
         return Frame(
             composite=image,
-            buffers=buffers,
+            buffers=traced,
             filtered=fbuf,
             layers=layers,
             filter_aovs=aovs,
             exposure=float(self.exposure),
             timings_s={**self.setup_timings, **timings},
+            culled=np.zeros(self.realmap.shape_hw, bool) if region is None else ~region.influence,
             settings={
                 "aa": settings.aa,
                 "secondary": settings.secondary,

@@ -60,6 +60,7 @@ class VirtualObject:
     label: str | None = None  # the user's name for it
     placement: Placement = field(default_factory=Placement)
     mesh: str | None = None
+    keyframes: tuple = ()  # ((sequence frame number, Placement), ...) in frame order; () = it stays put
 
     @classmethod
     def single(cls, shape: dict, material: Material | None = None, **names) -> VirtualObject:
@@ -69,6 +70,27 @@ class VirtualObject:
     @property
     def materials(self) -> list[Material]:
         return [p.material for p in self.parts]
+
+
+def placement_at(obj: VirtualObject, frame: float) -> Placement:
+    """The object's placement at sequence frame ``frame``: its keyframes linearly interpolated
+    (translate, Euler angles and scale component-wise), held before the first and after the
+    last; its own placement where it has none."""
+    if not obj.keyframes:
+        return obj.placement
+    frames = [k for k, _ in obj.keyframes]
+    j = int(np.searchsorted(frames, frame, side="right"))
+    if j == 0 or j == len(frames):
+        return obj.keyframes[max(j - 1, 0)][1]
+    (f0, a), (f1, b) = obj.keyframes[j - 1], obj.keyframes[j]
+    t = (frame - f0) / (f1 - f0)
+
+    def lerp(x, y):
+        x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+        return tuple(float(v) for v in np.atleast_1d((1 - t) * x + t * y))
+
+    scale = lerp(a.scale, b.scale)
+    return Placement(lerp(a.translate, b.translate), lerp(a.rotate, b.rotate), scale[0] if len(scale) == 1 else scale)
 
 
 def object_matrix(translate=(0, 0, 0), rotate=(0, 0, 0), scale=1.0) -> np.ndarray:
@@ -169,6 +191,13 @@ def load_part(part: Part, obj: VirtualObject):
     return shape
 
 
+def _largest_albedo(material: Material) -> float:
+    """An upper bound of k_d: a texture file's is 1 (sRGB-decoded texels lie in [0, 1])."""
+    if isinstance(material.texture, np.ndarray):
+        return float(material.texture.max())
+    return 1.0 if material.texture else float(max(material.albedo))
+
+
 def load_shapes(obj: VirtualObject) -> list:
     """New Mitsuba shapes of every part of ``obj``."""
     return [load_part(p, obj) for p in obj.parts]
@@ -200,6 +229,7 @@ class VirtualScene:
         owners = [(i, p) for i, o in enumerate(objects) for p in o.parts]
         shapes = [load_part(p, objects[i]) for i, p in owners]
         self.scene = mi.load_dict({"type": "scene", **{f"part_{k}": s for k, s in enumerate(shapes)}})
+        self._shapes = shapes  # part k's shape
         # Map Mitsuba's shape registry ids (what a hit's ShapePtr holds) to object and part indices.
         ids = [int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]) for s in shapes] if shapes else []
         object_lut, part_lut = (np.zeros(max(ids, default=0) + 1, np.uint32) for _ in range(2))
@@ -208,6 +238,7 @@ class VirtualScene:
         self._object_of_id, self._part_of_id = mi.UInt32(object_lut), mi.UInt32(part_lut)
         self._parts_of = [[k for k, (i, _) in enumerate(owners) if i == j] for j in range(len(objects))]
         self._rest: dict[int, _RestGeometry] = {}
+        self.version = 0  # counts in-place moves
         mats = [p.material for _, p in owners] or [Material()]
         spec = np.array([m.specular if m.glossy else (0, 0, 0) for m in mats], np.float32)
         self._specular = mi.Color3f(mi.Float(spec[:, 0]), mi.Float(spec[:, 1]), mi.Float(spec[:, 2]))
@@ -244,6 +275,7 @@ class VirtualScene:
                 params[f"{key}.to_world"] = mi.ScalarTransform4f((delta @ current).tolist())
         params.update()
         obj.placement = placement
+        self.version += 1
 
     def screen_footprint(self, intr, cam_to_world: np.ndarray, shape_hw) -> np.ndarray:
         """Pixels (H x W bool) that a virtual surface may cover: the union of the objects'
@@ -266,6 +298,20 @@ class VirtualScene:
             r0, r1 = int(np.floor(v.min())) - 1, int(np.ceil(v.max())) + 1
             mask[max(r0, 0) : max(min(r1 + 1, h), 0), max(c0, 0) : max(min(c1 + 1, w), 0)] = True
         return mask
+
+    def bounding_spheres(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per object, the sphere around its parts' world bounding box (centres K x 3, radii
+        K, metres) and its largest diffuse albedo (K; a texture's largest texel)."""
+        shapes = self._shapes
+        centres, radii, albedo = [], [], []
+        for parts in self._parts_of:
+            lo = np.min([np.array(shapes[k].bbox().min, float) for k in parts], axis=0)
+            hi = np.max([np.array(shapes[k].bbox().max, float) for k in parts], axis=0)
+            centres.append((lo + hi) / 2)
+            radii.append(np.linalg.norm(hi - lo) / 2)
+        for obj in self.objects:
+            albedo.append(max(_largest_albedo(m) for m in obj.materials))
+        return np.array(centres).reshape(-1, 3), np.array(radii), np.array(albedo)
 
     def intersect(self, ray, active):
         """Algorithm 1's trace_primary_ray_optix / trace_optix_iray: the full surface

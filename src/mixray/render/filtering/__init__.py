@@ -2,8 +2,9 @@
 demodulation, pixel grid, packing and passes."""
 
 from .bands import filtered_direct_light
-from .demodulation import GlossyMap
+from .demodulation import GlossyMap, IrradianceMap
+from .passes import FILL_RADIUS_PX
 from .plan import FilterSettings
 from .stage import AxisAlignedFilter
 
-__all__ = ["AxisAlignedFilter", "FilterSettings", "GlossyMap", "filtered_direct_light"]
+__all__ = ["FILL_RADIUS_PX", "AxisAlignedFilter", "FilterSettings", "GlossyMap", "IrradianceMap", "filtered_direct_light"]

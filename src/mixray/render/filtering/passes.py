@@ -42,8 +42,11 @@ def same_surface(key_j, nrm_j, key_i, nrm_i, tolerance, normal_cos: float):
     return (dz <= tolerance) & (cos_ij >= normal_cos), dz, cos_ij
 
 
+FILL_RADIUS_PX = 2  # fill_from_neighbours' window: (2 r + 1)^2 pixels
+
+
 def fill_from_neighbours(
-    grid: PixelGrid, surface, holds, lanes, arrays: list, settings: FilterSettings, radius: int = 2
+    grid: PixelGrid, surface, holds, lanes, arrays: list, settings: FilterSettings, radius: int = FILL_RADIUS_PX
 ):
     """For the pixels ``lanes``, the mean of each of ``arrays`` (per-pixel mi.Float) over the
     (2 radius + 1)^2 window's pixels that hold samples of the kind (``holds``) on the same

@@ -11,9 +11,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import drjit as dr
+import mitsuba as mi
+import numpy as np
 
 from ...timing import section
-from ..buffers import Buffers, accumulate
+from ..buffers import Buffers, accumulate, scatter_to_frame
 from ..realgeometry import RealWorld
 from .primary import FOOTPRINT_SAMPLES, PrimaryHits, expected_lobe_radiance, footprint_samples, trace_primary
 from .sampling import TraceSettings
@@ -42,17 +44,24 @@ class TraceScene:
         return self.real or RealWorld(self.realmap, self.cam_radiance, None)
 
 
-def trace(scene: TraceScene, settings: TraceSettings, profile: dict | None = None) -> Buffers:
-    """Run Algorithm 1 over the whole frame: the per-pixel buffers, as Dr.Jit arrays;
-    ``profile``: where given, each part's wall time (s) is added to it."""
+def trace(scene: TraceScene, settings: TraceSettings, profile: dict | None = None, pixels=None) -> Buffers:
+    """Run Algorithm 1 over ``pixels`` (row-major indices, sorted NumPy; None: the whole
+    frame): the per-pixel buffers of the whole frame, as Dr.Jit arrays, the untraced pixels
+    holding ``buffers.untraced`` values. A pixel's samples do not depend on which others
+    are traced. ``profile``: where given, each part's wall time (s) is added to it."""
+    n_pixels = scene.realmap.width * scene.realmap.height
+    ids = dr.arange(mi.UInt32, n_pixels) if pixels is None else mi.UInt32(np.asarray(pixels, np.uint32))
     with section(profile, "trace.primary"):
-        prim = trace_primary(scene.realmap, scene.virtual, settings)
+        prim = trace_primary(scene.realmap, scene.virtual, settings, ids)
         prim.lobe_expected = expected_lobe_radiance(prim, scene.glossy_maps)
     with section(profile, "trace.secondary"):
         lanes = trace_secondary(prim, scene, settings)
         if profile is not None:  # what accumulate would evaluate first
             dr.eval(lanes)
     with section(profile, "trace.footprint"):
-        footprint = footprint_samples(scene.realmap, scene.virtual, settings)
+        footprint = footprint_samples(
+            scene.realmap, scene.virtual, settings, np.arange(n_pixels) if pixels is None else np.asarray(pixels)
+        )
     with section(profile, "trace.reduce"):
-        return accumulate(prim, lanes, settings.aa, settings.secondary, footprint)
+        buffers = accumulate(prim, lanes, settings.aa, settings.secondary, footprint)
+        return buffers if pixels is None else scatter_to_frame(buffers, ids, n_pixels)

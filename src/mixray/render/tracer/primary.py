@@ -30,6 +30,7 @@ class PrimaryHits:
     exponent: object = None  # mi.Float Phong exponent
     glossy: object = None  # mi.Bool
     object_id: object = None  # mi.UInt32, 1 + object index (virtual), 0 (real)
+    pixel: object = None  # mi.UInt32, the sample's pixel (row-major index in the frame)
     lobe_expected: object = None  # mi.Color3f, ``expected_lobe_radiance``
 
 
@@ -59,14 +60,15 @@ def visible_surface(realmap, virtual, pixel, px, py):
     return ray, si, real[0] < depth_v, real
 
 
-def trace_primary(realmap, virtual, settings: TraceSettings) -> PrimaryHits:
-    """Lines 3-12: per primary sample, the visible surface and whether it is real."""
-    n_pixels = realmap.width * realmap.height
-    n_lanes = n_pixels * settings.aa
+def trace_primary(realmap, virtual, settings: TraceSettings, pixels) -> PrimaryHits:
+    """Lines 3-12: per primary sample of the ``pixels`` (mi.UInt32 row-major indices), the
+    visible surface and whether it is real."""
+    n_lanes = dr.width(pixels) * settings.aa
     lane = dr.arange(mi.UInt32, n_lanes)
-    pixel = lane // settings.aa
-    rng = rng_stream(n_lanes, settings.seed, SEED_PRIMARY)
-    px, py = subpixel_positions(pixel, lane % settings.aa, settings.aa, realmap.width, rng)
+    pixel = dr.gather(mi.UInt32, pixels, lane // settings.aa)
+    sub = lane % settings.aa
+    rng = rng_stream(pixel * settings.aa + sub, settings.seed, SEED_PRIMARY)
+    px, py = subpixel_positions(pixel, sub, settings.aa, realmap.width, rng)
     ray, si, is_real, (depth_r, pos_r, n_r) = visible_surface(realmap, virtual, pixel, px, py)
 
     n_v = face_against(si.sh_frame.n, ray.d)
@@ -83,23 +85,23 @@ def trace_primary(realmap, virtual, settings: TraceSettings) -> PrimaryHits:
         exponent=exponent,
         glossy=glossy & ~is_real,
         object_id=dr.select(shows_virtual, virtual.object_index(si, shows_virtual) + 1, 0),
+        pixel=pixel,
     )
     dr.eval(prim)
     return prim
 
 
-def footprint_samples(realmap, virtual, settings: TraceSettings) -> FootprintSums:
+def footprint_samples(realmap, virtual, settings: TraceSettings, pixels: np.ndarray) -> FootprintSums:
     """``FOOTPRINT_SAMPLES`` more camera rays (stratified over the pixel) at every pixel of
-    the virtual objects' screen footprint (``VirtualScene.screen_footprint``), summed per
-    pixel.
+    ``pixels`` (row-major indices, NumPy) in the virtual objects' screen footprint
+    (``VirtualScene.screen_footprint``), summed per pixel, one lane per entry of ``pixels``.
 
     The composite factors <k_V E_v> into <k_V> <E_v> (supplementary, line 27's remark) and
     neither <k_V> nor the coverage M is filtered, so their 4-sample estimates would be the
     largest errors left on a textured object and at its silhouettes. These rays only find
     the visible surface; the pixels are chosen from the geometry, not from any sample, so
     the pooled estimates stay unbiased."""
-    n_pixels = realmap.width * realmap.height
-    footprint = virtual.screen_footprint(realmap.intr, realmap.cam_to_world, realmap.shape_hw).ravel()
+    footprint = virtual.screen_footprint(realmap.intr, realmap.cam_to_world, realmap.shape_hw).ravel()[pixels]
     types = (
         ("virtual", mi.Float),
         ("rays", mi.Float),
@@ -109,15 +111,16 @@ def footprint_samples(realmap, virtual, settings: TraceSettings) -> FootprintSum
         ("position_r", mi.Point3f),
         ("normal_r", mi.Vector3f),
     )
-    out = FootprintSums(**{k: dr.zeros(t, n_pixels) for k, t in types})
+    out = FootprintSums(**{k: dr.zeros(t, len(pixels)) for k, t in types})
     if virtual.empty or not footprint.any():
         return out
-    pixels = mi.UInt32(np.flatnonzero(footprint).astype(np.uint32))
-    n_lanes = dr.width(pixels) * FOOTPRINT_SAMPLES
+    slots = mi.UInt32(np.flatnonzero(footprint).astype(np.uint32))  # lanes of ``out``
+    n_lanes = dr.width(slots) * FOOTPRINT_SAMPLES
     lane = dr.arange(mi.UInt32, n_lanes)
-    pixel = dr.gather(mi.UInt32, pixels, lane // FOOTPRINT_SAMPLES)
-    rng = rng_stream(n_lanes, settings.seed, SEED_FOOTPRINT)
-    px, py = subpixel_positions(pixel, lane % FOOTPRINT_SAMPLES, FOOTPRINT_SAMPLES, realmap.width, rng)
+    pixel = dr.gather(mi.UInt32, mi.UInt32(pixels[footprint].astype(np.uint32)), lane // FOOTPRINT_SAMPLES)
+    sub = lane % FOOTPRINT_SAMPLES
+    rng = rng_stream(pixel * FOOTPRINT_SAMPLES + sub, settings.seed, SEED_FOOTPRINT)
+    px, py = subpixel_positions(pixel, sub, FOOTPRINT_SAMPLES, realmap.width, rng)
     ray, si, is_real, (_, pos_r, n_r) = visible_surface(realmap, virtual, pixel, px, py)
     virt = ~is_real & si.is_valid()
     w_v, w_r = mi.Float(virt), mi.Float(~virt)
@@ -133,7 +136,7 @@ def footprint_samples(realmap, virtual, settings: TraceSettings) -> FootprintSum
     dr.eval(lanes)  # one kernel for all sums, not a ray cast for each
     for k, _ in types:
         total = getattr(out, k)
-        dr.scatter(total, type(total)(dr.block_sum(getattr(lanes, k), FOOTPRINT_SAMPLES)), pixels)
+        dr.scatter(total, type(total)(dr.block_sum(getattr(lanes, k), FOOTPRINT_SAMPLES)), slots)
     return out
 
 

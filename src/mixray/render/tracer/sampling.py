@@ -34,11 +34,17 @@ def offset_origin(pos, n, dist):
     return pos + n * (1e-3 + 1e-3 * dist)
 
 
-def rng_stream(size: int, seed: int, stream: int):
-    """``size`` PCG32 lanes of the stream ``stream`` for ``seed``."""
+def rng_stream(sample_ids, seed: int, stream: int):
+    """PCG32 lanes of the stream ``stream`` for ``seed``, one per entry of ``sample_ids``
+    (mi.UInt32): a sample's numbers depend on its id in the whole frame, not on which other
+    samples are traced with it (tiles, culled pixels)."""
     # Opaque: a literal seed would be compiled into the kernel, one compilation per seed.
     state = dr.opaque(mi.UInt64, (int(seed) * 0x9E3779B97F4A7C15 + stream) % 2**64)
-    return mi.PCG32(size, initstate=state, initseq=mi.UInt64(dr.arange(mi.UInt32, size)))
+    ids = mi.UInt64(sample_ids)
+    # The constructor adds the lane index to both arguments: take it back out, so that the
+    # generator's state is (state + id, sequence 2 id), as for a whole frame traced at once.
+    lane = mi.UInt64(dr.arange(mi.UInt32, dr.width(ids)))
+    return mi.PCG32(dr.width(ids), initstate=state + ids - lane, initseq=ids + ids - lane)
 
 
 def interleaved_strata(pixel, sample, n_samples: int, width: int, seed: int, rng):

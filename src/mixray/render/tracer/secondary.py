@@ -86,13 +86,14 @@ def draw_secondary(prim: PrimaryHits, realmap, env, settings, glossy_scene: bool
     n_lanes = n_primary * settings.secondary
     lane = dr.arange(mi.UInt32, n_lanes)
     parent = lane // settings.secondary
-    keys = ("is_real", "pos", "n", "wo", "dist") + (("glossy", "k_s", "exponent") if glossy_scene else ())
+    keys = ("is_real", "pos", "n", "wo", "dist", "pixel") + (("glossy", "k_s", "exponent") if glossy_scene else ())
     hit = PrimaryHits(**{k: dr.gather(type(getattr(prim, k)), getattr(prim, k), parent) for k in keys})
-    rng = rng_stream(n_lanes, settings.seed, SEED_SECONDARY)
+    primary_id = hit.pixel * settings.aa + parent % settings.aa  # the parent's id in the frame
+    rng = rng_stream(primary_id * settings.secondary + lane % settings.secondary, settings.seed, SEED_SECONDARY)
     origin = offset_origin(hit.pos, hit.n, hit.dist)
     n_per_pixel = settings.aa * settings.secondary
     u_env, u1, u2 = interleaved_strata(
-        parent // settings.aa,
+        hit.pixel,
         (lane % settings.secondary) * settings.aa + parent % settings.aa,
         n_per_pixel,
         realmap.width,
