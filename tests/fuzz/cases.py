@@ -30,7 +30,7 @@ def check_case(prop: str, load, needs_field: bool = True):
             result = load()
     except InputError as exc:
         assert_named(exc, needs_field)
-        OUTCOMES[(prop, "InputError")] += 1
+        OUTCOMES[(prop, "InputError" if exc.field else "InputError, file only")] += 1
         return None
     except BaseException:
         OUTCOMES[(prop, "other")] += 1

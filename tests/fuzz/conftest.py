@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, settings
 from ..helpers import REPO
 
 PROFILE = os.environ.get("MIXRAY_FUZZ", "ci")
-LONG_FACTOR = 25  # long run: >= 50,000 parse/load and >= 500 render cases
+LONG_FACTOR = 25  # long run: >= 50,000 parse/load cases (the render cases: RENDER_LONG_FACTOR)
 _COMMON = dict(
     deadline=None,
     derandomize=True,
@@ -32,9 +32,9 @@ settings.load_profile(PROFILE)
 OUTCOMES: Counter = Counter()  # (property, outcome) -> cases
 
 
-def cases(ci: int) -> int:
-    """Examples for a property: ``ci`` in the CI profile, LONG_FACTOR times as many in the long one."""
-    return ci * LONG_FACTOR if PROFILE == "long" else ci
+def cases(ci: int, long_factor: int = LONG_FACTOR) -> int:
+    """Examples for a property: ``ci`` in the CI profile, ``long_factor`` times as many in the long one."""
+    return ci * long_factor if PROFILE == "long" else ci
 
 
 def pytest_sessionfinish(session, exitstatus):

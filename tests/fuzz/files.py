@@ -115,7 +115,45 @@ def _base_files(size) -> dict[str, bytes]:
         "zero_area.ply": ply(TETRA_V, ZERO_AREA_F),
         "zero_area.obj": obj(TETRA_V, ZERO_AREA_F),
         "nan.ply": ply(NAN_V, TETRA_F, binary=True),
+        "tetra.glb": glb(TETRA_V, TETRA_F),
     }
+
+
+def glb(vertices, faces) -> bytes:
+    """A binary glTF of one primitive (trimesh's exporter)."""
+    import trimesh
+
+    return trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces), process=False).export(file_type="glb")
+
+
+@functools.cache
+def _record3d(size=(32, 24), depth_size=(16, 12)) -> dict[str, bytes]:
+    """The members of a small .r3d (tests/sequence/layout_fixtures.write_record3d's layout),
+    made once."""
+    import tempfile
+    import zipfile
+
+    from ..sequence.layout_fixtures import camera_pose, write_record3d
+
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "scan.r3d")
+        write_record3d(path, camera_pose(), size=size, depth_size=depth_size)
+        with zipfile.ZipFile(path) as z:
+            return {n: z.read(n) for n in z.namelist()}
+
+
+def record3d() -> dict[str, bytes]:
+    return dict(_record3d())
+
+
+def zipped(members: dict[str, bytes]) -> bytes:
+    import zipfile
+
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    return buffer.getvalue()
 
 
 def base_files(size=SIZES[0]) -> dict[str, bytes]:

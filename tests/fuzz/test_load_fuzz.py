@@ -17,8 +17,8 @@ from mixray.sequence.loaders import read_camera_file
 
 from .cases import CaseFolder, check_case
 from .conftest import cases
-from .files import SIZES, base_files, base_scene, toml_document, tum_folder
-from .mutations import mutated, text_lines_mutated
+from .files import SIZES, base_files, base_scene, record3d, toml_document, tum_folder, zipped
+from .mutations import finite, hostile_value, mutated, text_lines_mutated
 from .scenes import scene_case
 
 
@@ -66,7 +66,7 @@ def test_scene_file(folder, case):
     check_case("scene", lambda: mixray.load_scene(path))
 
 
-MESHES = ["tetra.ply", "tetra_bin.ply", "tetra.obj", "zero_area.ply", "zero_area.obj", "nan.ply"]
+MESHES = ["tetra.ply", "tetra_bin.ply", "tetra.obj", "zero_area.ply", "zero_area.obj", "nan.ply", "tetra.glb"]
 
 
 @settings(max_examples=cases(300))
@@ -76,13 +76,13 @@ MESHES = ["tetra.ply", "tetra_bin.ply", "tetra.obj", "zero_area.ply", "zero_area
     )
 )
 def test_mesh_in_scene(folder, mesh):
-    """PLY and OBJ files, loaded as a scene's object (the scene itself valid)."""
+    """PLY, OBJ and glTF files, loaded as a scene's object (the scene itself valid)."""
     name, data = mesh
     doc = base_scene()
     doc["object"][0]["mesh"] = name
     files = {**base_files(), name: data, "scene.toml": toml_document(doc).encode()}
     path = os.path.join(folder.fresh(files), "scene.toml")
-    check_case("mesh", lambda: mixray.load_scene(path))
+    check_case("mesh", lambda: mixray.load_scene(path), needs_field=False)  # io/gltf.py: parse errors name no field
 
 
 LISTS = ["rgb.txt", "depth.txt", "groundtruth.txt", "camera.txt", "associations.txt"]
@@ -118,3 +118,35 @@ def test_camera_file(folder, data):
     """camera.txt alone: intrinsics and depth_scale lines."""
     path = os.path.join(folder.fresh({"camera.txt": data}), "camera.txt")
     check_case("camera.txt", lambda: read_camera_file(path), needs_field=False)
+
+
+@st.composite
+def record3d_case(draw):
+    """A .r3d with one metadata value replaced by a hostile one, or one member's bytes
+    mutated, or the archive's bytes mutated."""
+    import json
+
+    members = record3d()
+    kind = draw(st.sampled_from(["metadata", "member", "archive"]))
+    if kind == "metadata":
+        meta = json.loads(members["metadata"])
+        key = draw(st.sampled_from([*sorted(meta), "frameTimestamps"]))
+        meta[key] = draw(st.one_of(hostile_value, st.lists(st.one_of(finite, st.floats()), max_size=12)))
+        members["metadata"] = json.dumps(meta).encode()
+    elif kind == "member":
+        name = draw(st.sampled_from(sorted(members)))
+        members[name] = draw(mutated(members[name], ""))
+    data = zipped(members)
+    return data if kind != "archive" else draw(mutated(data, ""))
+
+
+@settings(max_examples=cases(100))
+@given(data=record3d_case())
+def test_record3d_capture(folder, data):
+    """Record3D (.r3d) metadata, JPEG and LZFSE depth members, read as a scene's [sequence]."""
+    doc = base_scene()
+    del doc["capture"]
+    doc["sequence"] = {"path": "scan.r3d", "fusion": False}
+    tree = {**base_files(), "scan.r3d": data, "scene.toml": toml_document(doc).encode()}
+    path = os.path.join(folder.fresh(tree), "scene.toml")
+    check_case("record3d", lambda: mixray.load_scene(path), needs_field=False)  # a broken zip is the whole file

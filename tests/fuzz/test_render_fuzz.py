@@ -23,6 +23,7 @@ from .scenes import scene_case
 MIXRAY = os.path.join(os.path.dirname(sys.executable), "mixray")
 TIME_LIMIT_S = 120  # a warm 24 x 16 frame renders in a few seconds; the first compiles its kernels
 WORKERS = 2
+RENDER_LONG_FACTOR = 10  # 500 render cases in the long run
 
 
 def render_case(files: dict[str, bytes], scene: str, root: str) -> tuple[str, str]:
@@ -75,7 +76,7 @@ def generated(strategy, n: int) -> list:
 @pytest.mark.slow
 def test_render_cases(tmp_path_factory):
     """Hostile scenes rendered, WORKERS subprocesses at a time."""
-    batch = generated(scene_case(render_safe=True), cases(50))
+    batch = generated(scene_case(render_safe=True), cases(50, RENDER_LONG_FACTOR))
     root = str(tmp_path_factory.mktemp("render"))
     t0 = time.perf_counter()
     with ThreadPoolExecutor(WORKERS) as pool:
@@ -86,4 +87,6 @@ def test_render_cases(tmp_path_factory):
     print(f"\nrender cases ({PROFILE}): {len(results)} in {wall:.1f} s wall, {WORKERS} at a time")
     problems = [p for _, p in results if p]
     assert not problems, "\n".join(problems)
-    assert len(results) >= cases(50) and any(o == "rendered" for o, _ in results)  # not all refusals
+    assert len(results) >= cases(50, RENDER_LONG_FACTOR) and any(
+        o == "rendered" for o, _ in results
+    )  # not all refusals

@@ -113,7 +113,7 @@ class Record3DSource:
             raise InputError(self.path, name, f"declares {info.file_size} bytes, more than {max_bytes}")
         try:
             return self.zip.read(info)
-        except (OSError, zipfile.BadZipFile, EOFError) as exc:
+        except (OSError, zipfile.BadZipFile, EOFError, NotImplementedError, RuntimeError) as exc:
             raise InputError(self.path, name, f"cannot read: {exc}") from exc
 
     def _plane(self, name: str, dtype) -> np.ndarray:
@@ -124,7 +124,7 @@ class Record3DSource:
         expected = dw * dh * np.dtype(dtype).itemsize
         try:
             raw = lzfse.decompress(self._member(name, expected + (1 << 20)))
-        except lzfse.error as exc:
+        except (lzfse.error, MemoryError) as exc:  # MemoryError: a corrupt stream declaring a huge size
             raise InputError(self.path, name, f"not LZFSE data: {exc}") from exc
         if len(raw) != expected:
             raise InputError(self.path, name, f"decompresses to {len(raw)} bytes, expected {dw}x{dh}: {expected}")
