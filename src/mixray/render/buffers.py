@@ -209,12 +209,13 @@ def untraced(name: str) -> float | int:
     return float("inf") if name.startswith("dist_") else 0.0
 
 
-def scatter_to_frame(buffers, pixels, n_pixels: int):
+def scatter_to_frame(buffers, pixels, n_pixels: int, into=None):
     """Whole-frame Buffers (``n_pixels`` lanes) from those of the traced ``pixels``
-    (mi.UInt32, one lane each), the others at their ``untraced`` value."""
+    (mi.UInt32, one lane each): written into the frame buffers ``into`` (another tile's),
+    or into new ones whose other pixels hold their ``untraced`` value."""
     out = {}
     for name, value in buffers.as_dict().items():
-        frame = dr.full(type(value), untraced(name), n_pixels)
+        frame = getattr(into, name) if into is not None else dr.full(type(value), untraced(name), n_pixels)
         dr.scatter(frame, value, pixels)
         out[name] = frame
     frame_buffers = Buffers(**out)

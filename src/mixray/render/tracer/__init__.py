@@ -44,13 +44,34 @@ class TraceScene:
         return self.real or RealWorld(self.realmap, self.cam_radiance, None)
 
 
+MAX_WAVEFRONT_LANES = 1 << 23  # secondary lanes traced at once: a 640 x 480 frame at 16 spp is 4.9 M
+
+
 def trace(scene: TraceScene, settings: TraceSettings, profile: dict | None = None, pixels=None) -> Buffers:
     """Run Algorithm 1 over ``pixels`` (row-major indices, sorted NumPy; None: the whole
     frame): the per-pixel buffers of the whole frame, as Dr.Jit arrays, the untraced pixels
-    holding ``buffers.untraced`` values. A pixel's samples do not depend on which others
-    are traced. ``profile``: where given, each part's wall time (s) is added to it."""
-    n_pixels = scene.realmap.width * scene.realmap.height
-    ids = dr.arange(mi.UInt32, n_pixels) if pixels is None else mi.UInt32(np.asarray(pixels, np.uint32))
+    holding ``buffers.untraced`` values. Frames whose wavefront would exceed
+    ``MAX_WAVEFRONT_LANES`` are traced in tiles of whole rows, a multiple of 4 (the strata's
+    tile) high; a pixel's samples do not depend on which others are traced, so the result
+    is the same. ``profile``: where given, each part's wall time (s) is added to it."""
+    width, n_pixels = scene.realmap.width, scene.realmap.width * scene.realmap.height
+    ids = np.arange(n_pixels, dtype=np.uint32) if pixels is None else np.asarray(pixels, np.uint32)
+    per_pixel = settings.aa * settings.secondary
+    if pixels is None and n_pixels * per_pixel <= MAX_WAVEFRONT_LANES:
+        return trace_pixels(scene, settings, dr.arange(mi.UInt32, n_pixels), ids, profile)
+    rows = max(4, MAX_WAVEFRONT_LANES // (width * per_pixel) // 4 * 4)
+    tile_of = ids // (rows * width)
+    frame = None
+    for tile in np.unique(tile_of):
+        chunk = ids[tile_of == tile]
+        lanes = mi.UInt32(chunk)
+        frame = scatter_to_frame(trace_pixels(scene, settings, lanes, chunk, profile), lanes, n_pixels, frame)
+    return frame
+
+
+def trace_pixels(scene: TraceScene, settings: TraceSettings, ids, ids_numpy: np.ndarray, profile=None) -> Buffers:
+    """Algorithm 1 over the pixels ``ids`` (mi.UInt32, and the same as NumPy): their buffers,
+    one lane each."""
     with section(profile, "trace.primary"):
         prim = trace_primary(scene.realmap, scene.virtual, settings, ids)
         prim.lobe_expected = expected_lobe_radiance(prim, scene.glossy_maps)
@@ -59,9 +80,6 @@ def trace(scene: TraceScene, settings: TraceSettings, profile: dict | None = Non
         if profile is not None:  # what accumulate would evaluate first
             dr.eval(lanes)
     with section(profile, "trace.footprint"):
-        footprint = footprint_samples(
-            scene.realmap, scene.virtual, settings, np.arange(n_pixels) if pixels is None else np.asarray(pixels)
-        )
+        footprint = footprint_samples(scene.realmap, scene.virtual, settings, ids_numpy)
     with section(profile, "trace.reduce"):
-        buffers = accumulate(prim, lanes, settings.aa, settings.secondary, footprint)
-        return buffers if pixels is None else scatter_to_frame(buffers, ids, n_pixels)
+        return accumulate(prim, lanes, settings.aa, settings.secondary, footprint)

@@ -1,5 +1,6 @@
-"""Influence culling: the bound, the region, and that a culled frame differs from the full
-one only where the objects cannot change the picture by more than the tolerance."""
+"""Pixel subsets: influence culling (the bound, the region, and that a culled frame differs
+from the full one only where the objects cannot change the picture by more than the
+tolerance) and tiled wavefronts (the same buffers as a frame traced at once)."""
 
 from __future__ import annotations
 
@@ -82,3 +83,18 @@ def test_culled_pixels_change_less_than_the_tolerance_on_converged_frames(culled
     stderr = full.std(axis=0, ddof=1) / np.sqrt(len(full))
     allowed = np.maximum(0.002 * plate, 1.5e-4) + 4 * stderr
     assert np.all(change[mask] <= allowed[mask])
+
+
+def test_tiled_wavefront_equals_the_whole_frame(monkeypatch):
+    """A frame traced in tiles of whole rows (here forced: 4 k lanes a tile) holds the same
+    buffers as one traced at once: a sample's numbers depend on its id in the frame alone."""
+    import mixray.render.tracer as tracer
+    from mixray.render.buffers import to_numpy_buffers
+
+    r = Renderer(far_ball_scene())
+    settings = r.trace_settings(seed=5)
+    whole = to_numpy_buffers(r.trace(settings), r.realmap.shape_hw)
+    monkeypatch.setattr(tracer, "MAX_WAVEFRONT_LANES", 4096)
+    tiled = to_numpy_buffers(r.trace(settings), r.realmap.shape_hw)
+    for name, value in whole.as_dict().items():
+        assert np.array_equal(value, getattr(tiled, name)), name
