@@ -19,10 +19,14 @@ have_llvm() {
 
 have_libusb() { ldconfig -p 2>/dev/null | grep -q "libusb-1.0.so"; }
 
-# Debian packages: libLLVM >= 16 for Dr.Jit, libusb-1.0 for importing Open3D.
+# mixray view's browser test drives Debian's Chromium (Playwright cannot download its own here).
+have_chromium() { command -v chromium >/dev/null 2>&1; }
+
+# Debian packages: libLLVM >= 16 for Dr.Jit, libusb-1.0 for importing Open3D, Chromium for the viewer's browser test.
 missing=()
 have_llvm || missing+=(libllvm19)
 have_libusb || missing+=(libusb-1.0-0)
+have_chromium || missing+=(chromium)
 if [ ${#missing[@]} -gt 0 ]; then
   echo "setup: installing Debian packages: ${missing[*]}" >&2
   SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO=sudo

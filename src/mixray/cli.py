@@ -190,6 +190,31 @@ def bench(
 EVAL_SCENES = {"desk": "scene.toml", "sun": "scene_sun.toml", "glossy": "scene_glossy.toml"}
 
 
+@app.command()
+def view(
+    scene: Path = typer.Argument(..., help="Scene file (TOML)."),
+    port: int = typer.Option(8000, help="Port to serve on."),
+    host: str = typer.Option("127.0.0.1", help="Address to bind (not loopback: warns, the session is reachable)."),
+    no_browser: bool = typer.Option(False, "--no-browser", help="Do not open a browser."),
+    out: Path = typer.Option(Path("out/view"), "--out", "-o", help="Folder that Export writes the frame's outputs to."),
+    device: str = typer.Option("cpu", help=DEVICE_HELP),
+):
+    """Interactive session in the browser: place, move and edit objects, play sequences, save the scene.
+
+    Prints the URL with the session's token (docs/view.md). Example: mixray view src/mixray/data/desk/scene.toml
+    """
+    from . import backend
+    from .errors import InputError
+
+    try:
+        backend.use(device)
+        from .view.serve import serve
+
+        serve(str(scene), host, port, not no_browser, str(out))
+    except (InputError, backend.BackendError) as exc:
+        _fail(str(exc))
+
+
 @app.command("eval")
 def eval_truth(
     json_path: Path = typer.Option(Path("out/eval.json"), "--json", help="Where to write the JSON results."),
