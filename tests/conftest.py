@@ -3,12 +3,18 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
+
 import pytest
 
-import mixray  # noqa: F401  (configures libLLVM before drjit loads)
-from mixray import backend
+# Environment set-up cached on disk by the tests stays in a folder of this session.
+os.environ.setdefault("MIXRAY_CACHE", tempfile.mkdtemp(prefix="mixray-test-cache-"))
 
-from .helpers import FLOOR_Y, pitched_pose
+import mixray  # noqa: E402,F401  (configures libLLVM before drjit loads)
+from mixray import backend  # noqa: E402
+
+from .helpers import FLOOR_Y, pitched_pose  # noqa: E402
 
 backend.use("cpu")
 

@@ -17,7 +17,7 @@ def _strata(n_samples: int, width: int, height: int, seed: int):
 
     lanes = width * height * n_samples
     lane = dr.arange(mi.UInt32, lanes)
-    rng = rng_stream(lanes, seed, SEED_SECONDARY)
+    rng = rng_stream(lane, seed, SEED_SECONDARY)
     u = interleaved_strata(lane // n_samples, lane % n_samples, n_samples, width, seed, rng)
     return [np.asarray(x).reshape(height, width, n_samples) for x in u]
 
@@ -62,7 +62,7 @@ def test_brdf_sampler_draws_with_the_pdf_it_reports():
     from mixray.render.tracer.sampling import brdf_pdf, rng_stream, sample_brdf
 
     n, exponent = 1 << 18, 20.0
-    rng = rng_stream(n, 5, 1)
+    rng = rng_stream(mi.UInt32(np.arange(n, dtype=np.uint32)), 5, 1)
     normal = mi.Vector3f(0.0, 0.0, 1.0)
     wo = mi.Vector3f(0.6, 0.0, 0.8)
     wi, pdf, cos_theta = sample_brdf(wo, normal, exponent, 0.75, rng.next_float32(), rng.next_float32(), rng)

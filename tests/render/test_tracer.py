@@ -485,7 +485,7 @@ def test_sun_irradiance_of_an_unoccluded_floor_has_no_count_noise(sunny_floor):
     lanes = h * w * 16
     lane = dr.arange(mi.UInt32, lanes)
     u_env, _, _ = interleaved_strata(
-        lane // 16, (lane % 4) * 4 + (lane // 4) % 4, 16, w, 3, rng_stream(lanes, 3, SEED_SECONDARY)
+        lane // 16, (lane % 4) * 4 + (lane // 4) % 4, 16, w, 3, rng_stream(lane, 3, SEED_SECONDARY)
     )
     _, radiance, _ = r.table.to_numpy()
     entry = np.minimum((np.asarray(u_env) * r.table.size).astype(int), r.table.size - 1)

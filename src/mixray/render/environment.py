@@ -76,6 +76,10 @@ class Environment:
     def shape(self) -> tuple[int, int]:
         return self.radiance.shape[:2]
 
+    def cache_key(self) -> tuple:
+        """What set-up derived from the map depends on (``io.cache``)."""
+        return (self.radiance, np.asarray(self.env_to_world, np.float64))
+
 
 def validate_radiance(radiance: np.ndarray, path=None, fld="envmap.path") -> None:
     if radiance.ndim != 3 or radiance.shape[2] != 3 or radiance.shape[0] < 2 or radiance.shape[1] < 2:

@@ -20,9 +20,9 @@ from .filtering import (
     FILL_RADIUS_PX,
     AxisAlignedFilter,
     FilterSettings,
-    GlossyMap,
     IrradianceMap,
     filtered_direct_light,
+    glossy_map,
 )
 from .realgeometry import RealGeometry, RealWorld
 from .realworld import RealWorldMap, Surface
@@ -80,9 +80,7 @@ class Renderer:
                 seed=scene.trace.seed, sun_luminance=self.sun_luminance, strata=scene.trace.aa * scene.trace.secondary
             )
             self.env = self.table if self.env_source == "table" else self.sampler
-        with stage_timer(timings, "cone_table"):
-            self.cones = ConeRadiance(scene.environment)
-            self.irradiance_max = IrradianceMap(self.table).max
+        self._cones = None  # built by the first culled frame
         with stage_timer(timings, "environment_band"):
             radiance = scene.environment.radiance
             power = environment_power(radiance)
@@ -97,7 +95,7 @@ class Renderer:
         exponents = {m.exponent for o in self.scene.objects for m in o.materials if m.glossy}
         for n in sorted(exponents - set(self.glossy_maps)):
             with stage_timer(timings, "glossy_map"):
-                self.glossy_maps[n] = GlossyMap(self.scene.environment, n)
+                self.glossy_maps[n] = glossy_map(self.scene.environment, n)
 
     def _build_capture_stages(self, exposure: float | None, timings: dict) -> None:
         """Filter, exposure (estimated where None), real radiance and real geometry of the
@@ -121,7 +119,10 @@ class Renderer:
         """The pixels the objects can change (``render.culling``), traced with the filter's
         reach around them; every pixel when there is no object. Kept until the capture, the
         environment, the exposure or an object changes."""
-        key = (id(self.realmap), id(self.cones), id(self.virtual), self.virtual.version, self.exposure)
+        if self._cones is None:
+            with stage_timer(self.setup_timings, "cone_table"):
+                self._cones = (ConeRadiance(self.scene.environment), IrradianceMap(self.table).max)
+        key = (id(self.realmap), id(self._cones), id(self.virtual), self.virtual.version, self.exposure)
         if self._region is None or self._region[0] != key:
             self._region = (key, self._compute_cull_region())
         return self._region[1]
@@ -137,8 +138,8 @@ class Renderer:
             plate=self.scene.capture.color,
             exposure=float(self.exposure),
             real_radiance_max=float(self.scene.capture.color.max() / self.exposure),
-            cones=self.cones,
-            irradiance_max=self.irradiance_max,
+            cones=self._cones[0],
+            irradiance_max=self._cones[1],
             spheres=self.virtual.bounding_spheres(),
             footprint=self.virtual.screen_footprint(rm.intr, rm.cam_to_world, shape),
         )

@@ -8,6 +8,7 @@ import math
 import numpy as np
 from scipy.special import sph_harm_y
 
+from ..io.cache import disk_cached
 from .environment import LUMINANCE
 from .fourier import edge_weighted_band
 
@@ -19,6 +20,7 @@ SUN_MIN_SHARE = 0.1
 SUN_MAX_SOLID_ANGLE = 2 * math.pi * (1 - math.cos(math.radians(1.0)))
 
 
+@disk_cached
 def environment_power(radiance: np.ndarray, l_max: int = 64) -> np.ndarray:
     """Spherical-harmonic power per degree of the map's luminance, C_l = sum_m |a_lm|^2,
     l = 0..l_max (fewer where the map's rows cannot resolve them).

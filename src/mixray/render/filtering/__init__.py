@@ -2,9 +2,17 @@
 demodulation, pixel grid, packing and passes."""
 
 from .bands import filtered_direct_light
-from .demodulation import GlossyMap, IrradianceMap
+from .demodulation import GlossyMap, IrradianceMap, glossy_map
 from .passes import FILL_RADIUS_PX
 from .plan import FilterSettings
 from .stage import AxisAlignedFilter
 
-__all__ = ["FILL_RADIUS_PX", "AxisAlignedFilter", "FilterSettings", "GlossyMap", "IrradianceMap", "filtered_direct_light"]
+__all__ = [
+    "FILL_RADIUS_PX",
+    "AxisAlignedFilter",
+    "FilterSettings",
+    "GlossyMap",
+    "IrradianceMap",
+    "filtered_direct_light",
+    "glossy_map",
+]

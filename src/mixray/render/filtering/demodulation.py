@@ -18,6 +18,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ...io.cache import disk_cached
 from ..environment import LUMINANCE, Environment, EnvTable, latlong_to_direction
 
 # The demodulators are floored at this fraction of their largest value: a map that is black
@@ -137,3 +138,9 @@ def demodulators(irradiance: IrradianceMap, direct: bool, glossy: bool, normal, 
         floor = dr.maximum(DEMODULATION_FLOOR * top, 1e-30)  # L_glossy is 0 where its expectation is
         out["glossy"] = mi.Color3f(*(dr.maximum(lobe_expected[c], floor) for c in range(3)))
     return out
+
+
+@disk_cached
+def glossy_map(environment, exponent: float) -> GlossyMap:
+    """``GlossyMap(environment, exponent)``, cached on disk (``io.cache``)."""
+    return GlossyMap(environment, exponent)
