@@ -26,8 +26,9 @@ def _fail(message: str, code: int = 2):
     raise typer.Exit(code)
 
 
-def run_scene(scene_path: Path, out: Path, seed: int | None, filtered: bool, device: str) -> dict:
-    """Load, render and write one scene with a progress bar; returns the report."""
+def run_scene(scene_path: Path, out: Path, seed: int | None, filtered: bool, device: str, outputs: str = "all") -> dict:
+    """Load, render and write one scene with a progress bar, writing the files ``outputs``
+    names (``render.outputs.parse_outputs``); returns the report."""
     from tqdm import tqdm
 
     from . import backend
@@ -38,8 +39,13 @@ def run_scene(scene_path: Path, out: Path, seed: int | None, filtered: bool, dev
     except backend.BackendError as exc:
         _fail(str(exc))
     from .io.scene_file import load_scene
-    from .render.outputs import write_frame
+    from .render.outputs import parse_outputs, write_frame
     from .render.pipeline import Renderer
+
+    try:
+        names = parse_outputs(outputs)
+    except ValueError as exc:
+        _fail(f"--outputs: {exc}")
 
     steps = ["load scene", "set up map, environment, meshes", "trace, filter, composite", "write outputs"]
     bar = tqdm(total=len(steps), desc=steps[0], unit="stage", file=sys.stderr, disable=None)
@@ -70,7 +76,7 @@ def run_scene(scene_path: Path, out: Path, seed: int | None, filtered: bool, dev
             "timings_s": {"load_scene": t_load, **frame.timings_s},
         }
         t0 = time.perf_counter()
-        write_frame(frame, str(out), report)
+        write_frame(frame, str(out), report, names)
         bar.update(1)
     except InputError as exc:
         bar.close()
@@ -90,12 +96,17 @@ def render(
     seed: int | None = typer.Option(None, help="Random seed (default: the scene's render.seed)."),
     no_filter: bool = typer.Option(False, "--no-filter", help="Skip the denoising filter stage."),
     device: str = typer.Option("cpu", help=DEVICE_HELP),
+    outputs: str = typer.Option(
+        "default",
+        help="Comma-separated files to write: composite.png, composite.exr, layers.exr, report.json (these four "
+        "are 'default'), buffers.exr, filter.exr, filter_sigma.png (the filter's, only when filtered), or 'all'.",
+    ),
 ):
-    """Render a scene file to composite.png/.exr, buffers.exr, layers.exr and report.json.
+    """Render a scene file to composite.png/.exr, layers.exr and report.json (--outputs: more or fewer).
 
-    Example: mixray render examples/groundtruth/desk/scene.toml --out out/gt_desk --seed 1
+    Example: mixray render examples/groundtruth/desk/scene.toml --out out/gt_desk --seed 1 --outputs all
     """
-    run_scene(scene, out, seed, not no_filter, device)
+    run_scene(scene, out, seed, not no_filter, device, outputs)
 
 
 @app.command("render-seq")
@@ -158,33 +169,53 @@ def demo(
 def bench(
     json_path: Path = typer.Option(Path("out/bench.json"), "--json", help="Where to write the JSON results."),
     scene: Path | None = typer.Option(None, help="Scene file (default: the demo scene)."),
-    repeats: int = typer.Option(5, help="Warm frames to time (the median is reported)."),
+    repeats: int = typer.Option(5, min=1, help="Warm runs per timing (the median is reported)."),
     device: str = typer.Option("cpu", help=DEVICE_HELP),
-    peer: bool = typer.Option(True, help="Also time Mitsuba's path integrator on a mesh of the depth map."),
+    peer: bool = typer.Option(True, help="Also time Mitsuba's path integrator (and OIDN) on a mesh of the depth map."),
     profile: bool = typer.Option(
         False,
         "--profile",
         help="Also time each section of the tracer and the filter "
         "(synchronised: a profiled frame is slower than an unprofiled one).",
     ),
+    modes: str = typer.Option("screen,hybrid", help="Real-geometry modes to time: screen, hybrid (+ extended planes)."),
+    command_runs: int = typer.Option(
+        3, min=0, help="Whole 'mixray render' and peer-script processes to time, each (0: none)."
+    ),
+    memory: bool = typer.Option(True, help="Also measure the peak memory of a 1920x1080 frame (a child process)."),
+    scaling: bool = typer.Option(
+        False, "--scaling", help="Also time 320x240 to 1920x1080 and 1k to 1M triangles (child processes, minutes)."
+    ),
+    scaling_plot: Path | None = typer.Option(
+        None, help="PNG of the scaling records (default: bench_scaling.png beside --json)."
+    ),
 ):
-    """Time the demo frame at 640x480, 4x4 samples, against the ray-tracing ceiling and a peer.
+    """Time what a user waits for: a frame, a new capture, an edit, a new scene, the whole command, against a peer.
 
-    Example: mixray bench --json out/bench.json --repeats 5 --profile
+    Example: mixray bench --json out/bench.json --repeats 5 --profile --scaling
     """
+    from tqdm import tqdm
+
     from . import backend
     from .errors import InputError
-    from .eval.bench import run_bench
+    from .eval.bench import MODES, BenchSettings, full_bench
+    from .eval.bench_scaling import plot_scaling
     from .io.bundled import demo_scene_path
 
+    mode_list = tuple(m.strip() for m in modes.split(",") if m.strip())
+    if not mode_list or any(m not in MODES for m in mode_list):
+        _fail(f"--modes: expected a comma-separated list of {sorted(MODES)}, got {modes!r}")
+    settings = BenchSettings(repeats, mode_list, peer, profile, command_runs, memory, scaling, device)
     try:
         backend.use(device)
-        result = run_bench(scene or demo_scene_path(), repeats=repeats, peer=peer, profile=profile)
+        result = full_bench(scene or demo_scene_path(), settings, lambda it: tqdm(it, desc="scaling", file=sys.stderr))
     except (backend.BackendError, InputError) as exc:
         _fail(str(exc))
     result["device"] = device
+    if scaling:
+        result["scaling_plot"] = plot_scaling(result, str(scaling_plot or json_path.parent / "bench_scaling.png"))
     write_json(json_path, result)
-    typer.echo(json.dumps(result, indent=2))
+    typer.echo(json.dumps({k: v for k, v in result.items() if k not in ("scaling", "by_mode")}, indent=2))
 
 
 EVAL_SCENES = {"desk": "scene.toml", "sun": "scene_sun.toml", "glossy": "scene_glossy.toml"}
