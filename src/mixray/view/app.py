@@ -31,7 +31,8 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 from ..errors import InputError
 from .document import default_save_name
 from .frames import VIEWS
-from .session import Session, latency_stats
+from .scheduler import frame_info, latency_stats
+from .session import Session
 
 TOKEN_COOKIE = "mixray_token"
 TOKEN_HEADER = "x-mixray-token"
@@ -145,7 +146,7 @@ def create_app(session: Session, config: ViewConfig) -> Starlette:
         doc = session.doc
         with session._lock:
             objects = [{"index": k, **e.table} for k, e in enumerate(doc.objects)]
-            info = session.frame_info(session.published) if session.published else None
+            info = frame_info(session.published) if session.published else None
         return {
             "path": doc.path,
             "objects": objects,
@@ -299,10 +300,10 @@ def create_app(session: Session, config: ViewConfig) -> Starlette:
             del browser_latencies[:-4096]
         return JSONResponse(
             {
-                "preview": latency_stats(session.latencies_s),
-                "full": latency_stats(session.full_latencies_s),
+                "preview": latency_stats(session.scheduler.latencies_s),
+                "full": latency_stats(session.scheduler.full_latencies_s),
                 "browser_preview": latency_stats(browser_latencies),
-                "fps": session.fps(),
+                "fps": session.scheduler.fps(),
             }
         )
 
@@ -314,7 +315,7 @@ def create_app(session: Session, config: ViewConfig) -> Starlette:
         def notify(message):
             loop.call_soon_threadsafe(inbox.put_nowait, message)
 
-        session.subscribe(notify)
+        session.scheduler.subscribe(notify)
         try:
             await websocket.send_json({"type": "scene", **scene_json()})
             while True:
@@ -322,7 +323,7 @@ def create_app(session: Session, config: ViewConfig) -> Starlette:
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:
-            session.unsubscribe(notify)
+            session.scheduler.unsubscribe(notify)
 
     routes = [
         Route("/", index),
@@ -346,7 +347,7 @@ def create_app(session: Session, config: ViewConfig) -> Starlette:
 
     @contextlib.asynccontextmanager
     async def lifespan(app):
-        if not session._thread.is_alive() and not session.ready.is_set():
+        if not session.scheduler.thread.is_alive() and not session.ready.is_set():
             session.start()
         yield
         session.stop()

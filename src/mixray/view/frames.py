@@ -15,7 +15,7 @@ from ..io.images import linear_to_srgb, write_exr
 
 E_VIEWS = ("E_dir_rv", "E_ind_rv", "E_dir_v", "E_ind_v", "E_dir_r", "E_ind_r")
 SIGMA_VIEWS = tuple(f"sigma_{k}" for k in ("E_dir_rv", "E_ind_rv", "E_dir_v", "E_ind_v"))
-VIEWS = ("composite", "virtual", "matte", *E_VIEWS, *SIGMA_VIEWS, "object_id")
+VIEWS = ("composite", "virtual", "matte", *E_VIEWS, *SIGMA_VIEWS, "object_id", "culled")
 
 
 @dataclass
@@ -35,6 +35,7 @@ class FrameRecord:
     exposure: float
     seed: int
     t_done: float  # time.monotonic() when encoded
+    culled: np.ndarray | None = None  # H x W bool: pixels influence culling left to the plate
     png: bytes = b""
     _cache: dict = field(default_factory=dict)
 
@@ -64,6 +65,9 @@ class FrameRecord:
         if name == "object_id":
             ids = np.asarray(self.filtered.object_id, np.float32)
             return np.repeat(ids[..., None], 3, axis=2)
+        if name == "culled":
+            culled = np.zeros(self.shape_hw, bool) if self.culled is None else self.culled
+            return np.repeat(culled[..., None].astype(np.float32), 3, axis=2)
         raise KeyError(name)
 
     def encode(self, name: str, fmt: str) -> bytes:

@@ -1,27 +1,16 @@
 """One interactive session: the scene, its two renderers (full resolution, and a preview at a
-fraction of it), the edits and a single render thread that turns them into frames.
-
-Every edit gets an id when it is received. The render thread drains the edits, applies them
-to both renderers, renders a preview, and once no edit has come for ``settle_s`` a full
-filtered frame at the scene's seed, then further seeds accumulated (``accumulate``). A full
-frame that finishes after a newer edit came in is dropped; a frame is published only if it
-is newer (edit id, then quality and samples) than the one on show. Work is a queue of items
-tagged with their edit id, so tiles (when the renderer traces pixel subsets) can be items too.
-Dr.Jit and Mitsuba calls run on the render thread only.
+fraction of it) and the edits, which the render thread (``scheduler``) turns into frames: a
+preview after each change, a full filtered frame at the scene's seed once input settles,
+then further seeds accumulated (``accumulate``). Edits are checked and recorded in the
+object tables when received (any thread); Dr.Jit and Mitsuba calls run on the render thread.
 """
 
 from __future__ import annotations
 
-import collections
-import logging
-import queue
+import os
 import tempfile
-import threading
 import time
-from concurrent.futures import Future
 from dataclasses import dataclass, replace
-
-import numpy as np
 
 from ..errors import InputError
 from ..io.scene_file import load_scene
@@ -32,8 +21,7 @@ from .accumulate import Accumulator, accumulated_frame
 from .document import ObjectEntry, SceneDocument, placement_fields, table_placement
 from .frames import FrameRecord
 from .placing import drop_on_surface, object_frame_vertices, surface_at
-
-log = logging.getLogger("mixray.view")
+from .scheduler import Scheduler
 
 
 @dataclass
@@ -57,13 +45,6 @@ def preview_capture(capture, scale: int):
     )
 
 
-@dataclass
-class _Op:
-    edit_id: int
-    apply: object  # callable run on the render thread
-    future: Future | None = None
-
-
 class Session:
     """The session's state; every public method may be called from any thread."""
 
@@ -72,48 +53,52 @@ class Session:
         self.scene = load_scene(scene_path)  # InputError before anything starts
         self.doc = SceneDocument(scene_path)
         self.uploads = tempfile.mkdtemp(prefix="mixray-view-uploads-")
-        self._lock = threading.Condition()
-        self._ops: collections.deque[_Op] = collections.deque()
+        self.scheduler = Scheduler(self, self.settings.settle_s, self.settings.max_frames, self.settings.playback_fps)
+        self._lock = self.scheduler.lock
         self._parsed = list(self.scene.objects)  # per entry of doc.objects, as last parsed
         self._rest: list = [None] * len(self._parsed)  # object-frame vertices, per entry
-        self.edit_id = 0
-        self._received: dict[int, float] = {}
-        self.latencies_s: collections.deque = collections.deque(maxlen=4096)  # edit received -> preview encoded
-        self.full_latencies_s: collections.deque = collections.deque(maxlen=4096)  # edit received -> full frame
-        self.published: FrameRecord | None = None
-        self.errors: collections.deque = collections.deque(maxlen=50)
-        self._listeners: list = []
-        self._stopped = False
-        self._last_edit_t = 0.0
-        self._applied = self._previewed = 0
-        self._full_done: int | None = None
         self._acc: Accumulator | None = None
+        self._acc_key: tuple | None = None  # (edit id, sequence frame) the accumulator holds
         self._exact = True  # whether the full renderer's objects are as a fresh load builds them
         seq = self.scene.sequence
         self.frame_count = len(seq.numbers) if seq else 1
-        self.frame_index = 0
-        self.playing = False
-        self._next_tick = 0.0
-        self.play_times: collections.deque = collections.deque(maxlen=64)
-        self.full: Renderer | None = None
-        self.preview: Renderer | None = None
+        self.frame_index = self._full_frame = 0
+        self.full_renderer: Renderer | None = None
+        self.preview_renderer: Renderer | None = None
         self._fused = None
-        self.ready = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="mixray-render", daemon=True)
+
+    @property
+    def edit_id(self) -> int:
+        return self.scheduler.edit_id
+
+    @property
+    def published(self) -> FrameRecord | None:
+        return self.scheduler.published
+
+    @property
+    def errors(self):
+        return self.scheduler.errors
+
+    @property
+    def ready(self):
+        return self.scheduler.ready
+
+    @property
+    def playing(self) -> bool:
+        return self.scheduler.playing
+
+    def wait_for(self, edit_id: int, quality: str = "preview", timeout: float = 300.0) -> FrameRecord:
+        return self.scheduler.wait_for(edit_id, quality, timeout)
 
     # ---- life cycle -------------------------------------------------------------------
 
     def start(self) -> None:
-        self._thread.start()
+        self.scheduler.thread.start()
 
-    def stop(self, timeout: float = 30.0) -> None:
-        with self._lock:
-            self._stopped = True
-            self._lock.notify_all()
-        if self._thread.is_alive():
-            self._thread.join(timeout)
+    def stop(self) -> None:
+        self.scheduler.stop()
 
-    def _set_up(self) -> None:
+    def set_up(self) -> None:
         """Both renderers built and their kernels compiled (a first preview and full frame)."""
         surface = None
         if self.scene.sequence is not None and self.scene.sequence.fusion is not None:
@@ -121,37 +106,20 @@ class Session:
 
             self._fused = fuse(self.scene)[0]
             surface = self._fused.surface(self.scene.capture)[0]
-        self.full = Renderer(self.scene, surface=surface)
-        self.exposure = float(self.full.exposure)
+        self.full_renderer = Renderer(self.scene, surface=surface)
+        self.exposure = float(self.full_renderer.exposure)
         small = replace(preview_capture(self.scene.capture, self.settings.preview_scale), exposure=self.exposure)
-        self.preview = Renderer(replace(self.scene, capture=small, objects=[replace(o) for o in self._parsed]))
+        self.preview_renderer = Renderer(replace(self.scene, capture=small, objects=[replace(o) for o in self._parsed]))
         self._rest = [object_frame_vertices(o) for o in self._parsed]
-        self.surface = surface_at(self.full)
+        self.surface = surface_at(self.full_renderer)
 
     # ---- edits (request threads) ------------------------------------------------------
 
-    def _submit(self, apply, wait: bool = False) -> int:
-        """Queue ``apply`` (run on the render thread) as a new edit; returns its id, after it
-        ran when ``wait`` (its InputError raised here)."""
-        future = Future() if wait else None
-        with self._lock:
-            self.edit_id += 1
-            edit_id = self.edit_id
-            self._received[edit_id] = time.monotonic()
-            self._last_edit_t = time.monotonic()
-            self._ops.append(_Op(edit_id, apply, future))
-            self._lock.notify_all()
-        if future is not None:
-            future.result()
-        return edit_id
+    def _submit(self, apply) -> int:
+        return self.scheduler.submit(apply)
 
     def _call(self, fn):
-        """Run ``fn`` on the render thread (no edit) and return its result."""
-        future = Future()
-        with self._lock:
-            self._ops.append(_Op(0, fn, future))
-            self._lock.notify_all()
-        return future.result()
+        return self.scheduler.call(fn)
 
     def _entry(self, index: int, where: str) -> ObjectEntry:
         if not isinstance(index, int) or not 0 <= index < len(self.doc.objects):
@@ -178,8 +146,7 @@ class Session:
             rest = self._rest[index]
             point, normal = self.surface.at(x, y, where)
             translate = drop_on_surface(rest, table_placement(entry.table), point, normal)
-        self.move(index, {"translate": translate})
-        return self.edit_id, translate
+        return self.move(index, {"translate": translate}), translate
 
     def set_material(self, index: int, body) -> int:
         where = f"PATCH /api/objects/{index}"
@@ -242,8 +209,6 @@ class Session:
 
     def upload(self, name: str, data: bytes) -> str:
         """Keep an uploaded mesh if the scene files' validation accepts it; returns its ``upload/NAME``."""
-        import os
-
         from ..render.virtual import MESH_FORMATS
 
         base = os.path.basename(name or "")
@@ -270,7 +235,7 @@ class Session:
         snapshot = [(o, table_placement(e.table)) for o, e in zip(self._parsed, self.doc.objects)]
 
         def apply():
-            for renderer in (self.full, self.preview):
+            for renderer in (self.full_renderer, self.preview_renderer):
                 renderer.set_objects([replace(o) for o, _ in snapshot])
                 for k, (o, placement) in enumerate(snapshot):
                     if placement != o.placement:
@@ -280,20 +245,20 @@ class Session:
         return apply
 
     def _apply_move(self, index: int, placement) -> None:
-        for renderer in (self.full, self.preview):
+        for renderer in (self.full_renderer, self.preview_renderer):
             renderer.move_object(index, placement)
         self._exact = False
 
     def _apply_environment(self, matrix, exposure) -> None:
         if matrix is not None:
-            env = self.full.scene.environment
+            env = self.full_renderer.scene.environment
             rotated = make_environment(env.radiance, matrix, 1.0, env.path)
-            self.full.set_environment(rotated)
-            self.preview.set_environment(rotated)
+            self.full_renderer.set_environment(rotated)
+            self.preview_renderer.set_environment(rotated)
         if exposure is not None:
             self.exposure = float(exposure)
-        self.full.set_exposure(self.exposure)
-        self.preview.set_exposure(self.exposure)
+        self.full_renderer.set_exposure(self.exposure)
+        self.preview_renderer.set_exposure(self.exposure)
 
     def _make_exact(self) -> None:
         """Objects moved in place rebuilt from their tables, as loading the saved scene builds them
@@ -301,83 +266,42 @@ class Session:
         with self._lock:
             tables = [dict(e.table) for e in self.doc.objects]
         objs = [self.doc.parse_table(t, k) for k, t in enumerate(tables)]
-        self.full.set_objects(objs)
+        self.full_renderer.set_objects(objs)
         with self._lock:
             if len(self._parsed) == len(objs):
                 self._parsed = [replace(o) for o in objs]
         self._exact = True
 
-    # ---- the render thread ------------------------------------------------------------
+    # ---- the render thread: the scheduler's worker ------------------------------------------
 
-    def _run(self) -> None:
-        try:
-            self._set_up()
-            self._publish(self._render_preview(0), 0)
-        except Exception as exc:  # a scene that cannot render: shown in the page, the server keeps serving
-            self._error(exc)
-        finally:
-            self.ready.set()
-        while True:
-            with self._lock:
-                item = self._next_item()
-                if item is None:
-                    return
-            try:
-                item()
-            except Exception as exc:
-                self._error(exc)
+    def preview(self, edit_id: int) -> FrameRecord:
+        return self._record(self.preview_renderer.render(seed=self.scene.trace.seed), edit_id, "preview")
 
-    def _next_item(self):
-        """The next piece of work (under the lock), waiting for one; None once stopped."""
-        while not self._stopped:
-            now = time.monotonic()
-            if self._ops:
-                ops = list(self._ops)
-                self._ops.clear()
-                return lambda: self._apply_ops(ops)
-            if self.full is None:
-                self._lock.wait(1.0)
-                continue
-            if self.playing and now >= self._next_tick:
-                return self._advance
-            if self._applied > self._previewed:
-                edit = self._applied
-                return lambda: self._publish(self._render_preview(edit), edit)
-            quiet = now - self._last_edit_t >= self.settings.settle_s
-            if not self.playing and quiet and self._full_done != self._applied:
-                edit = self._applied
-                return lambda: self._render_full(edit)
-            if not self.playing and self._acc is not None and self._acc.n < self.settings.max_frames:
-                edit = self._applied
-                return lambda: self._accumulate(edit)
-            wait = self.settings.settle_s - (now - self._last_edit_t) if not quiet else 1.0
-            if self.playing:
-                wait = max(self._next_tick - now, 0.001)
-            self._lock.wait(max(wait, 0.001))
-        return None
+    def full(self, edit_id: int) -> FrameRecord | None:
+        if not self._exact:
+            self._make_exact()
+        self._sync_full_capture()
+        frame = self.full_renderer.render(seed=self.scene.trace.seed, filtered=True)
+        self._acc, self._acc_key = Accumulator(), (edit_id, self.frame_index)
+        self._acc.add(frame.buffers)
+        return self._record(frame, edit_id, "full")
 
-    def _apply_ops(self, ops: list) -> None:
-        for op in ops:
-            try:
-                result = op.apply()
-            except Exception as exc:
-                if op.future is None:
-                    self._error(exc)
-                else:
-                    op.future.set_exception(exc)
-                continue
-            if op.future is not None:
-                op.future.set_result(result)
-            if op.edit_id:
-                self._applied = max(self._applied, op.edit_id)
-                self._acc, self._full_done = None, None
+    def accumulated(self) -> int | None:
+        """Frames accumulated for the scene as it is now (None: its full frame is not done)."""
+        current = (self.scheduler.applied, self.frame_index)
+        return self._acc.n if self._acc is not None and self._acc_key == current else None
 
-    def _render_preview(self, edit_id: int) -> FrameRecord:
-        self._previewed = edit_id
-        frame = self.preview.render(seed=self.scene.trace.seed)
-        return self._record(frame, edit_id, "preview")
+    def accumulate(self, edit_id: int) -> FrameRecord | None:
+        frame = self.full_renderer.render(seed=self.scene.trace.seed + self._acc.n, filtered=False)
+        if self.scheduler.stale(edit_id):
+            return None
+        self._acc.add(frame.buffers)
+        image, filtered, aovs = accumulated_frame(self.full_renderer, self._acc)
+        spp = self._acc.n * frame.settings["aa"] * frame.settings["secondary"]
+        frame = replace(frame, composite=image, buffers=self._acc.mean(), filtered=filtered, filter_aovs=aovs)
+        return self._record(frame, edit_id, "full", spp, layers=False)
 
-    def _record(self, frame, edit_id: int, quality: str, spp: int | None = None) -> FrameRecord:
+    def _record(self, frame, edit_id: int, quality: str, spp: int | None = None, layers: bool = True) -> FrameRecord:
         settings = frame.settings
         rec = FrameRecord(
             edit_id,
@@ -387,73 +311,16 @@ class Session:
             frame.composite,
             frame.buffers,
             frame.filtered,
-            frame.layers,
+            frame.layers if layers else None,
             frame.filter_aovs,
             frame.exposure,
             settings["seed"],
             0.0,
+            getattr(frame, "culled", None),
         )
         rec.png = rec.encode("composite", "png")
         rec.t_done = time.monotonic()
         return rec
-
-    def _stale(self, edit_id: int) -> bool:
-        with self._lock:
-            return bool(self._ops) or self.edit_id != edit_id
-
-    def _render_full(self, edit_id: int) -> None:
-        if not self._exact:
-            self._make_exact()
-        self._sync_full_capture()
-        frame = self.full.render(seed=self.scene.trace.seed, filtered=True)
-        self._full_done = edit_id
-        if self._stale(edit_id):
-            return  # a newer edit came in while it rendered: dropped
-        self._acc = Accumulator()
-        self._acc.add(frame.buffers)
-        self._publish(self._record(frame, edit_id, "full"), edit_id)
-
-    def _accumulate(self, edit_id: int) -> None:
-        frame = self.full.render(seed=self.scene.trace.seed + self._acc.n, filtered=False)
-        if self._stale(edit_id) or self._acc is None:
-            return
-        self._acc.add(frame.buffers)
-        image, filtered, aovs = accumulated_frame(self.full, self._acc)
-        spp = self._acc.n * frame.settings["aa"] * frame.settings["secondary"]
-        frame = replace(frame, composite=image, buffers=self._acc.mean(), filtered=filtered, filter_aovs=aovs)
-        rec = self._record(frame, edit_id, "full", spp)
-        rec.layers = None
-        self._publish(rec, edit_id)
-
-    def _publish(self, rec: FrameRecord, edit_id: int) -> None:
-        rank = {"preview": 0, "full": 1}
-        with self._lock:
-            old = self.published
-            if old is not None and (old.edit_id, old.frame_index == rec.frame_index, rank[old.quality], old.spp) >= (
-                rec.edit_id,
-                True,
-                rank[rec.quality],
-                rec.spp,
-            ):
-                return
-            self.published = rec
-            done = rec.t_done
-            target = self.latencies_s if rec.quality == "preview" else self.full_latencies_s
-            for k in [k for k in self._received if k <= edit_id]:
-                target.append(done - self._received[k])
-                if rec.quality == "full":
-                    del self._received[k]
-            listeners = list(self._listeners)
-        message = {"type": "frame", **self.frame_info(rec)}
-        for notify in listeners:
-            notify(message)
-
-    def _error(self, exc: Exception) -> None:
-        text = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
-        log.error("render error: %s", text, exc_info=not isinstance(exc, InputError))
-        self.errors.append(text)
-        for notify in list(self._listeners):
-            notify({"type": "error", "message": text})
 
     # ---- sequences ----------------------------------------------------------------------
 
@@ -462,90 +329,35 @@ class Session:
 
     def _sync_full_capture(self) -> None:
         """The full renderer on the frame on show (a sequence's fused map where it has one)."""
-        if self.scene.sequence is None or getattr(self, "_full_frame", 0) == self.frame_index:
+        if self.scene.sequence is None or self._full_frame == self.frame_index:
             return
         capture = self._capture(self.frame_index)
         surface = self._fused.surface(capture)[0] if self._fused is not None else None
-        self.full.set_capture(capture, surface)
-        self.surface = surface_at(self.full)
+        self.full_renderer.set_capture(capture, surface)
+        self.surface = surface_at(self.full_renderer)
         self._full_frame = self.frame_index
 
-    def _show_frame(self, i: int) -> None:
+    def _show_frame(self, i: int) -> FrameRecord:
+        """Frame ``i`` of the sequence on show: its preview (the full renderer follows when input settles)."""
         self.frame_index = i
-        self.preview.set_capture(preview_capture(self._capture(i), self.settings.preview_scale))
-        self._acc, self._full_done = None, None
-        self._publish(self._render_preview(self._applied), self._applied)
+        self.preview_renderer.set_capture(preview_capture(self._capture(i), self.settings.preview_scale))
+        self.scheduler.full_done = None
+        return self.preview(self.scheduler.applied)
 
-    def _advance(self) -> None:
-        self._next_tick = time.monotonic() + 1.0 / self.settings.playback_fps
-        self._show_frame((self.frame_index + 1) % self.frame_count)
-        self.play_times.append(time.monotonic())
+    def advance(self) -> FrameRecord:
+        return self._show_frame((self.frame_index + 1) % self.frame_count)
 
     def playback(self, action: str, frame: int | None = None) -> None:
         """play / pause / step / seek (``frame``) of a [sequence] scene."""
         if self.scene.sequence is None:
             raise InputError("POST /api/playback", "action", "the scene has no [sequence]")
         if action in ("play", "pause"):
-            with self._lock:
-                self.playing = action == "play"
-                self.play_times.clear()
-                self._lock.notify_all()
+            self.scheduler.set_playing(action == "play")
             return
         if action == "step":
             frame = (self.frame_index + 1) % self.frame_count
-        if not isinstance(frame, int) or not 0 <= frame < self.frame_count:
+        elif action != "seek":
+            raise InputError("POST /api/playback", "action", f"expected play, pause, step or seek, got {action!r}")
+        if isinstance(frame, bool) or not isinstance(frame, int) or not 0 <= frame < self.frame_count:
             raise InputError("POST /api/playback", "frame", f"expected 0..{self.frame_count - 1}, got {frame!r}")
-        self._call(lambda: self._show_frame(frame))
-
-    def fps(self) -> float | None:
-        times = list(self.play_times)
-        return (len(times) - 1) / (times[-1] - times[0]) if len(times) > 2 and times[-1] > times[0] else None
-
-    # ---- reading ----------------------------------------------------------------------------
-
-    def frame_info(self, rec: FrameRecord) -> dict:
-        h, w = rec.shape_hw
-        return {
-            "edit_id": rec.edit_id,
-            "quality": rec.quality,
-            "spp": rec.spp,
-            "frame": rec.frame_index,
-            "width": w,
-            "height": h,
-            "seed": rec.seed,
-            "fps": self.fps(),
-        }
-
-    def subscribe(self, notify) -> None:
-        with self._lock:
-            self._listeners.append(notify)
-
-    def unsubscribe(self, notify) -> None:
-        with self._lock:
-            if notify in self._listeners:
-                self._listeners.remove(notify)
-
-    def wait_for(self, edit_id: int, quality: str = "preview", timeout: float = 120.0) -> FrameRecord:
-        """The first published frame reflecting ``edit_id`` at ``quality`` or better (scripts, tests)."""
-        done = queue.Queue()
-        rank = {"preview": 0, "full": 1}
-
-        def check(_msg=None):
-            rec = self.published
-            if rec is not None and rec.edit_id >= edit_id and rank[rec.quality] >= rank[quality]:
-                done.put(rec)
-
-        self.subscribe(check)
-        try:
-            check()
-            return done.get(timeout=timeout)
-        finally:
-            self.unsubscribe(check)
-
-
-def latency_stats(values) -> dict:
-    """p50 / p95 / count of a list of latencies (s)."""
-    v = np.asarray(list(values), float)
-    if v.size == 0:
-        return {"count": 0}
-    return {"count": int(v.size), "p50_s": float(np.percentile(v, 50)), "p95_s": float(np.percentile(v, 95))}
+        self._call(lambda: self.scheduler.publish(self._show_frame(frame)))
