@@ -81,7 +81,7 @@ def test_an_unseen_object_still_casts_its_shadow_on_screen(case, centre, rotatio
     env = make_environment(env.radiance, rotation)
     radius = 0.3
     depth = (np.asarray(centre) - POSE[:3, 3]) @ POSE[:3, 2]  # along the view axis
-    assert depth + radius < 0 if case.startswith("behind") else depth - radius > 0
+    assert depth + radius < 0 if case.startswith("behind") else not np.isfinite(camera_hits(centre, radius)).any()
     frame = render([sphere(centre, radius, albedo=(0.5, 0.5, 0.5))], env)
     assert np.all(frame.buffers.M == 1)
     points = floor_points()
