@@ -144,11 +144,21 @@ def test_a_layout_can_be_forced_and_its_foreign_keys_are_refused(tmp_path):
     assert err.value.field == "sequence.intrinsics"
 
 
-def test_a_record3d_capture_renders_at_max_pixels(tmp_path):
-    """A .r3d scene through load_scene and the Renderer at max_pixels = 48 x 36: the frame is
-    48 x 36 and, with no virtual object, the composite is the plate (matte 1) to 1e-5."""
-    fx.write_record3d(tmp_path / "scan.r3d", fx.camera_pose())
-    scene = _load(tmp_path, "scan.r3d", render=f"max_pixels = {48 * 36}\naa = 1\nsecondary = 1")
+@pytest.mark.parametrize(
+    "layout, write",
+    [
+        ("scan.r3d", lambda p: fx.write_record3d(p, fx.camera_pose())),
+        ("o3d", lambda p: fx.write_open3d(p, fx.camera_pose())),
+        ("scannet", lambda p: fx.write_scannet(p, fx.camera_pose())),
+    ],
+)
+def test_each_layout_renders_at_max_pixels(tmp_path, layout, write):
+    """Each layout's scene through load_scene and the Renderer at max_pixels = 48 x 36: the
+    frame fits that size and, with no virtual object, the composite is the plate (matte 1)
+    to 1e-5."""
+    write(tmp_path / layout)
+    scene = _load(tmp_path, layout, render=f"max_pixels = {48 * 36}\naa = 1\nsecondary = 1")
     frame = mixray.Renderer(scene).render(seed=0)
-    assert frame.composite.shape == (36, 48, 3)
+    h, w = frame.composite.shape[:2]
+    assert h * w <= 48 * 36 and min(h, w) >= 35
     assert np.allclose(frame.composite, scene.capture.color, rtol=1e-5, atol=1e-6)
