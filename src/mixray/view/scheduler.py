@@ -55,7 +55,7 @@ class Scheduler:
         self.lock = threading.Condition()
         self.ops: collections.deque[Op] = collections.deque()
         self.edit_id = 0
-        self.received: dict[int, float] = {}
+        self.received = {"preview": {}, "full": {}}  # per quality, edit id -> when received, until a frame shows it
         self.latencies_s: collections.deque = collections.deque(maxlen=4096)  # edit received -> preview encoded
         self.full_latencies_s: collections.deque = collections.deque(maxlen=4096)  # edit received -> full frame
         self.published = None
@@ -80,7 +80,7 @@ class Scheduler:
         with self.lock:
             self.edit_id += 1
             now = time.monotonic()
-            self.received[self.edit_id] = self.last_edit_t = now
+            self.received["preview"][self.edit_id] = self.received["full"][self.edit_id] = self.last_edit_t = now
             self.ops.append(Op(self.edit_id, apply, future))
             self.lock.notify_all()
             edit_id = self.edit_id
@@ -224,10 +224,12 @@ class Scheduler:
                     return
             self.published = rec
             target = self.latencies_s if rec.quality == "preview" else self.full_latencies_s
-            for k in [k for k in self.received if k <= rec.edit_id]:
-                target.append(rec.t_done - self.received[k])
-                if rec.quality == "full":
-                    del self.received[k]
+            waiting = self.received[rec.quality]
+            for k in [k for k in waiting if k <= rec.edit_id]:
+                target.append(rec.t_done - waiting.pop(k))
+            if rec.quality == "full":  # a full frame shows the edits no preview showed yet, too
+                for k in [k for k in self.received["preview"] if k <= rec.edit_id]:
+                    self.latencies_s.append(rec.t_done - self.received["preview"].pop(k))
             listeners = list(self.listeners)
         message = {"type": "frame", **frame_info(rec), "fps": self.fps()}
         for notify in listeners:
