@@ -111,7 +111,7 @@ class Renderer:
             geometry = scene.geometry
             self.real_geometry = None
             if geometry.mode != "screen" or geometry.extend_planes:
-                self.real_geometry = RealGeometry(self.realmap, self.cam_radiance, geometry)
+                self.real_geometry = RealGeometry(self.realmap, self.cam_radiance, geometry, self.exposure)
             self.real_world = RealWorld(self.realmap, self.cam_radiance, self.real_geometry)
         self._build_trace_scene()
 

@@ -144,16 +144,24 @@ class RealGeometry:
     """The real world as Mitsuba shapes, the depth mesh and the extended planes (each their
     own Mitsuba scene), and how a ray that meets them is answered (distance, radiance)."""
 
-    def __init__(self, realmap, cam_radiance, settings: GeometrySettings):
+    def __init__(self, realmap, cam_radiance, settings: GeometrySettings, exposure: float = 1.0):
         """``realmap``: the frame's ``RealWorldMap``; ``cam_radiance``: its pixels' radiance
-        (mi.Color3f, env units, one lane per pixel)."""
+        (mi.Color3f, env units, one lane per pixel); ``exposure``: camera units per env unit.
+        The mesh is a sequence's fused surface where the map has one (``realmap.fused_mesh``),
+        else the frame's depth mesh."""
         self.realmap, self.cam_radiance, self.settings = realmap, cam_radiance, settings
-        self.mesh_scene = None
+        self.mesh_scene, self.fused = None, None
         if settings.mode in ("mesh", "hybrid"):
-            vertices, faces = depth_mesh_arrays(
-                realmap.depth_filled_m, realmap.intr, realmap.cam_to_world, settings.max_edge_ratio
-            )
-            self.mesh_scene = mi.load_dict({"type": "scene", "depth_mesh": mitsuba_mesh("depth_mesh", vertices, faces)})
+            fused = realmap.fused_mesh
+            if fused is not None:
+                self.fused = mitsuba_mesh("fused", fused.vertices, fused.faces, fused.color / np.float32(exposure))
+                mesh = self.fused
+            else:
+                vertices, faces = depth_mesh_arrays(
+                    realmap.depth_filled_m, realmap.intr, realmap.cam_to_world, settings.max_edge_ratio
+                )
+                mesh = mitsuba_mesh("depth_mesh", vertices, faces)
+            self.mesh_scene = mi.load_dict({"type": "scene", "real_mesh": mesh})
         self.planes = []
         if settings.extend_planes:
             step = 4  # every 4th pixel per axis: enough points for RANSAC, a sixteenth of the work
@@ -181,16 +189,21 @@ class RealGeometry:
 
     def trace(self, origin, direction, active):
         """(hit, distance in metres or +inf, radiance towards the origin in env units) of
-        world rays: the depth mesh (hits nearer than ``min_distance_m`` skipped: the ray's
+        world rays: the mesh (hits nearer than ``min_distance_m`` skipped: the ray's
         own surface), then, for the rays it lets through, the planes."""
         hit, t, radiance = mi.Bool(False), mi.Float(dr.inf), mi.Color3f(0.0)
         if self.mesh_scene is not None:
             t0 = self.settings.min_distance_m
             si = self.mesh_scene.ray_intersect(mi.Ray3f(origin + direction * t0, direction), active=active)
             hit = active & si.is_valid()
-            pixel, inside, _ = self._pixel(si.p, hit)
+            pixel, inside, seen = self._pixel(si.p, hit)
             t = dr.select(hit, si.t + t0, dr.inf)
-            radiance = dr.gather(mi.Color3f, self.cam_radiance, pixel, hit & inside)  # the mesh is the visible surface
+            radiance = dr.gather(
+                mi.Color3f, self.cam_radiance, pixel, hit & inside
+            )  # the depth mesh is the visible surface
+            if self.fused is not None:  # the frame's pixel where it sees the hit, else the fused colour
+                fused = self.fused.eval_attribute_3("vertex_color", si, hit & ~seen)
+                radiance = dr.select(seen, radiance, mi.Color3f(fused))
         if self.plane_scene is not None:
             p_hit, p_t, p_radiance = self._trace_planes(origin, direction, active & ~hit)
             hit, t, radiance = hit | p_hit, dr.select(hit, t, p_t), dr.select(hit, radiance, p_radiance)

@@ -135,12 +135,24 @@ class MarchSettings:
 
 
 @dataclass
+class FusedMesh:
+    """A sequence's fused surface as triangles: ``vertices`` (V x 3, world metres),
+    ``faces`` (F x 3) and each vertex's fused ``color`` (V x 3, linear camera units)."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    color: np.ndarray
+
+
+@dataclass
 class Surface:
     """The real surface seen through each pixel: hole-free z-depth (H x W, metres) and unit
-    normals (H x W x 3, camera frame, facing the camera)."""
+    normals (H x W x 3, camera frame, facing the camera); for a fused sequence, also the
+    whole fused surface (``FusedMesh``), which holds what other frames saw."""
 
     depth_m: np.ndarray
     normal_cam: np.ndarray
+    mesh: FusedMesh | None = None
 
 
 def single_frame_surface(depth_m: np.ndarray, intr) -> Surface:
@@ -164,6 +176,7 @@ class RealWorldMap:
         if surface.depth_m.shape != capture.shape:
             raise ValueError(f"surface is {surface.depth_m.shape}, capture {capture.shape}")
         self.depth_filled_m = surface.depth_m.astype(np.float32)
+        self.fused_mesh = surface.mesh
         self.normal_cam = surface.normal_cam.astype(np.float32)
         self.z = mi.Float(self.depth_filled_m.ravel())
         gradients = depth_gradients(self.depth_filled_m)

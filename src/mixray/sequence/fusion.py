@@ -3,8 +3,10 @@
 The paper reconstructs the real scene with KinectFusion; a single Kinect depth map has holes
 and disparity-quantised noise. Here the frames of a
 sequence are integrated into an Open3D tensor ``VoxelBlockGrid`` (CPU) at their world poses,
-the zero level set is extracted (marching cubes; vertex normals from the TSDF gradient) and
-ray-cast from each frame's camera with Mitsuba: z-depth and the interpolated normal.
+the zero level set is extracted (marching cubes; vertex normals from the TSDF gradient, vertex
+colours the frames' weighted mean) and ray-cast from each frame's camera with Mitsuba: z-depth
+and the interpolated normal; the whole mesh goes with the frame's surface, for the
+``"mesh"`` and ``"hybrid"`` real geometry (``render.realgeometry``).
 Pixels whose ray misses the fused surface (nothing observed there in any frame) keep the
 single-frame map (realworld.single_frame_surface), so the map stays hole-free.
 
@@ -20,7 +22,7 @@ import numpy as np
 
 from ..render.camera import face_against, pixel_centre_rays, rotate
 from ..render.capture import Capture
-from ..render.realworld import Surface, single_frame_surface
+from ..render.realworld import FusedMesh, Surface, single_frame_surface
 
 
 @dataclass
@@ -64,9 +66,9 @@ class FusedMap:
         o3d, o3c = _o3d()
         self.settings = s = settings or FusionSettings()
         self.grid = o3d.t.geometry.VoxelBlockGrid(
-            attr_names=("tsdf", "weight"),
-            attr_dtypes=(o3c.float32, o3c.float32),
-            attr_channels=((1), (1)),
+            attr_names=("tsdf", "weight", "color"),
+            attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
+            attr_channels=((1), (1), (3)),
             voxel_size=s.voxel_size_m,
             block_resolution=s.block_resolution,
             block_count=s.block_count,
@@ -74,15 +76,18 @@ class FusedMap:
         )
         self.frames = 0
         self._scene = None  # Mitsuba scene of the extracted surface, built on first ray-cast
+        self.arrays: FusedMesh | None = None  # the same as arrays, with the fused colour
         self.last = None
 
     def integrate(self, capture: Capture) -> None:
         o3d, o3c = _o3d()
         s = self.settings
         depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(capture.depth_m, dtype=np.float32)))
+        color = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(capture.color, dtype=np.float32)))
         k, ext = _intrinsic_tensor(capture.intrinsics), _extrinsic_tensor(capture.cam_to_world)
         blocks = self.grid.compute_unique_block_coordinates(depth, k, ext, 1.0, s.depth_max_m, s.trunc_voxels)
-        self.grid.integrate(blocks, depth, k, ext, 1.0, s.depth_max_m, s.trunc_voxels)
+        # The colour is the weighted running mean over the frames (camera units): registered depth and colour.
+        self.grid.integrate(blocks, depth, color, k, k, ext, 1.0, s.depth_max_m, s.trunc_voxels)
         self.frames += 1
         self._scene = None
 
@@ -95,6 +100,7 @@ class FusedMap:
             faces = np.asarray(legacy.triangles, dtype=np.uint32)
             if len(faces) == 0:
                 raise ValueError("fusion produced an empty surface")
+            self.arrays = FusedMesh(vertices, faces, np.asarray(legacy.vertex_colors, dtype=np.float32))
             mesh = mi.Mesh("fused", len(vertices), len(faces), has_vertex_normals=True)
             params = mi.traverse(mesh)
             params["vertex_positions"] = mi.Float(vertices.ravel())
@@ -131,6 +137,7 @@ class FusedMap:
         surface = Surface(
             np.where(hit, fused_depth, single.depth_m).astype(np.float32),
             np.where(hit[..., None], fused_normal, single.normal_cam).astype(np.float32),
+            self.arrays,
         )
         stats = fusion_stats(capture.depth_m, hit, single, surface)
         self.last = (capture, single, surface, hit, stats)  # for plot_fusion
