@@ -115,28 +115,34 @@ def render_seq(
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (frames/, sequence.mp4, sequence_report.json)."),
     frames: str | None = typer.Option(None, help="'A:B' (B exclusive) within the scene's frames; default all."),
     workers: int = typer.Option(
-        2, min=0, help="Local Ray workers, one frame each at a time; 0 renders in this process."
+        2, min=0, help="Local Ray workers, one chunk of frames each at a time; 0 renders in this process."
     ),
     ray_address: str | None = typer.Option(None, help="Address of an existing Ray cluster (e.g. ray://host:10001)."),
     fps: float = typer.Option(
         15.0, min=0.1, help="Frame rate of sequence.mp4 (the bundled frames are every 2nd of 30 Hz)."
     ),
     device: str = typer.Option("cpu", help=DEVICE_HELP),
+    temporal: bool = typer.Option(True, help="Temporal reuse of the buffers across frames (render.temporal)."),
+    chunk: int = typer.Option(8, min=1, help="Frames per Ray task (one renderer and history each)."),
+    warmup: int = typer.Option(4, min=0, help="Frames re-rendered as history before each chunk (not written)."),
 ):
-    """Render a sequence, one Ray task per frame, fused real-world map, into frames and an mp4.
+    """Render a sequence in chunks of frames (one Ray task each), fused real-world map, into frames and an mp4.
 
-    Finished frames are skipped when run again; a frame that fails is reported with its
-    cause and the others go on (exit code 1 if any failed).
+    Finished frames are skipped when run again; a frame that fails (an error, a worker that
+    dies, a write that fails) is reported with its cause in sequence_report.json and the
+    others go on (exit code 1 if any failed).
 
     Example: mixray render-seq examples/tum_fr1_360/scene.toml --frames 0:5 --out out/fr1_360 --workers 2
     """
     from . import backend
     from .errors import InputError
-    from .sequence.batch import render_sequence
+    from .sequence.batch import SequenceOptions, render_sequence
 
     try:
         report = render_sequence(
-            str(scene), str(out), frames, workers=workers, ray_address=ray_address, device=device, fps=fps
+            str(scene),
+            str(out),
+            SequenceOptions(frames, workers, ray_address, device, fps, True, temporal, chunk, warmup),
         )
     except (backend.BackendError, InputError) as exc:
         _fail(str(exc))
@@ -147,7 +153,9 @@ def render_seq(
         f"{len(report['frames']) - len(report['failed'])}/{len(report['frames'])} frames in {out}/frames, "
         f"video {report['video']}, wall {report['wall_s']:.1f} s"
     )
-    if report["failed"]:
+    if report["video_error"]:
+        typer.secho(f"video not written: {report['video_error']}", fg=typer.colors.RED, err=True)
+    if report["failed"] or report["video_error"]:
         raise typer.Exit(1)
 
 
@@ -322,6 +330,39 @@ def eval_truth(
             indent=2,
         )
     )
+
+
+@app.command("eval-seq")
+def eval_seq(
+    json_path: Path = typer.Option(Path("out/eval_seq.json"), "--json", help="Where to write the JSON results."),
+    video: Path | None = typer.Option(
+        Path("out/eval_seq.mp4"), help="Side-by-side mp4 (spatial | temporal | OIDN | reference); '' for none."
+    ),
+    data: Path = typer.Option(
+        Path("examples/eval_seq"), "--data", help="Folder of the eval-seq cache (examples/eval_seq in the repository)."
+    ),
+):
+    """Flicker and accuracy of sequences: per-frame filtering, temporal reuse and OIDN against a
+    converged mixray sequence and path-traced truth (synthetic sequence; fr1_360).
+
+    The cache lives in the repository's examples/eval_seq (python scripts/build_eval_seq.py).
+
+    Example: mixray eval-seq --json out/eval_seq.json --video out/eval_seq.mp4
+    """
+    from . import backend
+    from .errors import InputError
+    from .eval.sequence_eval import evaluate
+
+    backend.use("cpu")
+    try:
+        result = evaluate(str(data), str(video) if video and str(video) else None, progress=typer.echo)
+    except InputError as exc:
+        _fail(str(exc))
+    write_json(str(json_path), result)
+    for name in ("synthetic", "fr1_360"):
+        for m, rec in result[name].items():
+            typer.echo(f"{name} {m}: rmse {rec['rmse']:.4g}, temporal error {rec['temporal_error']:.4g}")
+    typer.echo(f"temporal stage {result['temporal_stage_s'] * 1e3:.0f} ms of {result['frame_s_median']:.2f} s a frame")
 
 
 @app.command("eval-filter")

@@ -1,9 +1,12 @@
 """Sequence rendering (sequence.batch): Ray workers against serial rendering, per-frame
-failure, resuming, frame ranges."""
+failure, resuming, frame ranges, faults (a dying worker, a full disk, every frame failing),
+fusion off, the CLI's exit codes."""
 
 from __future__ import annotations
 
+import errno
 import os
+import shutil
 
 import imageio.v3 as iio
 import numpy as np
@@ -14,7 +17,8 @@ import mixray
 from mixray.eval.synthetic import plane_capture
 from mixray.io.images import read_exr, write_exr
 from mixray.render.camera import Intrinsics
-from mixray.sequence.batch import render_sequence
+from mixray.sequence import batch
+from mixray.sequence.batch import SequenceOptions, render_sequence
 
 from ..helpers import FLOOR_Y, pitched_pose
 
@@ -63,6 +67,11 @@ fusion = true
 path = "env.exr"
 [[object]]
 mesh = "cube.obj"
+[[object.keyframe]]
+frame = 1
+[[object.keyframe]]
+frame = 2
+translate = [0.1, 0.0, 0.0]
 [render]
 aa = 2
 secondary = 2
@@ -76,23 +85,139 @@ def frames_of(out):
     return {n: read_exr(os.path.join(folder, n)) for n in sorted(os.listdir(folder)) if n.endswith(".exr")}
 
 
-@pytest.mark.slow
-def test_ray_workers_render_what_serial_renders(plain_sequence, tmp_path):
-    """Two local Ray workers render the four frames bit-identically to a serial run (same
-    seeds, same fused maps, same kernels), the frames differ from each other (none copied),
-    and the video is written. Slow: starting Ray takes ~15 s."""
-    scene = str(plain_sequence / "scene.toml")
-    serial = render_sequence(scene, str(tmp_path / "serial"), workers=0, progress=False)
-    ray_run = render_sequence(scene, str(tmp_path / "ray"), workers=2, progress=False)
-    assert serial["failed"] == [] and ray_run["failed"] == []
-    assert ray_run["runner"] == "ray local, 2 workers"
-    a, b = frames_of(tmp_path / "serial"), frames_of(tmp_path / "ray")
-    assert sorted(a) == [f"frame_{i:06d}.exr" for i in range(FRAMES)] == sorted(b)
-    for name in a:
+def opts(**kw) -> SequenceOptions:
+    """In this process, chunks of two frames with one frame of history before each (so the
+    four frames make two chunks and the second re-renders frame 1 as warm-up)."""
+    return SequenceOptions(**{"workers": 0, "progress": False, "chunk": 2, "warmup": 1, **kw})
+
+
+def assert_same_frames(a: dict, b: dict, names=None):
+    for name in names or a:
         for channel in a[name]:
             assert np.array_equal(a[name][channel], b[name][channel]), (name, channel)
+
+
+@pytest.fixture(scope="module")
+def serial_run(plain_sequence, tmp_path_factory):
+    """The four frames rendered in this process (temporal reuse on): (report, frames by name)."""
+    out = tmp_path_factory.mktemp("serial")
+    report = render_sequence(str(plain_sequence / "scene.toml"), str(out), opts())
+    return report, frames_of(out)
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """One local Ray instance (two workers) for this module's Ray tests: starting it takes ~15 s."""
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+@pytest.mark.slow
+def test_ray_workers_render_what_serial_renders(plain_sequence, serial_run, local_ray, tmp_path):
+    """Two local Ray workers, one chunk each, render the four frames bit-identically to a
+    serial run (same seeds, fused maps, histories from the same chunk grid), the frames
+    differ from each other (none copied), the keyframed cube moves, and the video is
+    written. Slow: Ray workers start and compile their kernels."""
+    ray_run = render_sequence(str(plain_sequence / "scene.toml"), str(tmp_path), opts(workers=2))
+    serial, a = serial_run
+    assert serial["failed"] == [] and ray_run["failed"] == []
+    assert ray_run["runner"] == "ray local, 2 workers"
+    b = frames_of(tmp_path)
+    assert sorted(a) == [f"frame_{i:06d}.exr" for i in range(FRAMES)] == sorted(b)
+    assert_same_frames(a, b)
     assert not np.array_equal(a["frame_000000.exr"]["R"], a["frame_000001.exr"]["R"])
-    assert os.path.getsize(tmp_path / "ray" / "sequence.mp4") > 0
+    assert os.path.getsize(tmp_path / "sequence.mp4") > 0
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_is_retried_then_its_frame_fails_alone(plain_sequence, serial_run, local_ray, tmp_path):
+    """A worker killed on frame 2 once (os._exit, as a native crash): its chunk runs again and
+    every frame equals the serial run's. Killed on every try: frame 2 fails with the cause,
+    frame 3 is rendered (history restarted after 2, noted), nothing of frame 2 is left, and a
+    re-run renders only frame 2, equal to the serial run's (its history is its chunk's)."""
+    scene = str(plain_sequence / "scene.toml")
+    marker = tmp_path / "died_once"
+
+    def die_once(n, marker=str(marker)):
+        if n == 2 and not os.path.exists(marker):
+            open(marker, "w").close()
+            os._exit(1)
+
+    once = render_sequence(scene, str(tmp_path / "once"), opts(workers=2, before_frame=die_once))
+    assert once["failed"] == [] and marker.exists()
+    assert_same_frames(serial_run[1], frames_of(tmp_path / "once"))
+
+    def always(n):
+        if n == 2:
+            os._exit(1)
+
+    out = tmp_path / "always"
+    report = render_sequence(scene, str(out), opts(workers=2, before_frame=always))
+    assert report["failed"] == [2]
+    per = {r["number"]: r for r in report["per_frame"]}
+    assert "worker died 2 times" in per[2]["error"], per[2]["error"]
+    assert per[3]["status"] == "done" and per[3]["history_from"] == 3
+    assert sorted(os.listdir(out / "frames")) == [f"frame_{i:06d}.{e}" for i in (0, 1, 3) for e in ("exr", "png")]
+    again = render_sequence(scene, str(out), opts(workers=2))
+    assert [r["status"] for r in again["per_frame"]] == ["skipped (finished before)"] * 2 + [
+        "done",
+        "skipped (finished before)",
+    ]
+    assert_same_frames(serial_run[1], frames_of(out), ["frame_000002.exr"])
+
+
+def test_a_full_disk_fails_the_frame_and_a_rerun_renders_only_it(plain_sequence, serial_run, tmp_path, monkeypatch):
+    """The driver's PNG write of frame 1 raises ENOSPC: frame 1 fails with that cause, no
+    file of it (nor a staging folder) is left, the others are written with the video. Run
+    again with room, only frame 1 is rendered, and it equals the serial run's."""
+    real_write = batch.write_png
+
+    def full(path, image):
+        if "frame_000001" in path:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), path)
+        real_write(path, image)
+
+    monkeypatch.setattr(batch, "write_png", full)
+    scene = str(plain_sequence / "scene.toml")
+    report = render_sequence(scene, str(tmp_path), opts())
+    assert report["failed"] == [1]
+    assert "No space left on device" in report["per_frame"][1]["error"]
+    assert sorted(os.listdir(tmp_path / "frames")) == [f"frame_{i:06d}.{e}" for i in (0, 2, 3) for e in ("exr", "png")]
+    assert report["video"] and os.path.getsize(report["video"]) > 0
+    monkeypatch.setattr(batch, "write_png", real_write)
+    again = render_sequence(scene, str(tmp_path), opts())
+    assert [r["status"] for r in again["per_frame"]].count("done") == 1 and again["per_frame"][1]["status"] == "done"
+    assert_same_frames(serial_run[1], frames_of(tmp_path))
+
+
+def test_every_frame_failing_is_reported_with_no_video_and_the_cli_exits_1(plain_sequence, tmp_path, monkeypatch):
+    """Every frame raises in the renderer: all four are reported failed with the cause, no
+    frame and no video are written, sequence_report.json is; `mixray render-seq` exits 1,
+    0 once the frames render, and 2 on a scene without [sequence]."""
+    from typer.testing import CliRunner
+
+    from mixray.cli import app
+
+    def broken(self, *args, **kwargs):
+        raise RuntimeError("injected renderer failure")
+
+    scene = str(plain_sequence / "scene.toml")
+    with monkeypatch.context() as m:
+        m.setattr(batch.Renderer, "render", broken)
+        report = render_sequence(scene, str(tmp_path / "all"), opts())
+        result = CliRunner().invoke(app, ["render-seq", scene, "--out", str(tmp_path / "cli"), "--workers", "0"])
+    assert report["failed"] == list(range(FRAMES)) and report["video"] is None
+    assert all("injected renderer failure" in r["error"] for r in report["per_frame"])
+    assert os.listdir(tmp_path / "all" / "frames") == []
+    assert os.path.isfile(tmp_path / "all" / "sequence_report.json")
+    assert result.exit_code == 1, result.output
+    ok = CliRunner().invoke(app, ["render-seq", scene, "--out", str(tmp_path / "cli"), "--workers", "0"])
+    assert ok.exit_code == 0, ok.output
+    bad = CliRunner().invoke(app, ["render-seq", str(plain_sequence / "cube.obj"), "--out", str(tmp_path / "x")])
+    assert bad.exit_code == 2
 
 
 def test_corrupt_depth_fails_alone_and_resume_skips_finished(plain_sequence, tmp_path):
@@ -101,11 +226,11 @@ def test_corrupt_depth_fails_alone_and_resume_skips_finished(plain_sequence, tmp
     that frame is rendered; the finished ones are skipped untouched. (Serial: the failure
     is found while fusing, before any worker; the Ray path is the test above.)"""
     broken = tmp_path / "broken"
-    os.system(f"cp -r {plain_sequence} {broken}")
+    shutil.copytree(plain_sequence, broken)
     bad = broken / "depth" / "002.png"
     bad.write_bytes(b"\x89PNG not really")
     out = tmp_path / "out"
-    report = render_sequence(str(broken / "scene.toml"), str(out), workers=0, progress=False)
+    report = render_sequence(str(broken / "scene.toml"), str(out), opts())
     assert report["failed"] == [2]
     error = report["per_frame"][2]["error"]
     assert str(bad) in error, error
@@ -113,18 +238,34 @@ def test_corrupt_depth_fails_alone_and_resume_skips_finished(plain_sequence, tmp
     assert names == [f"frame_{i:06d}.{e}" for i in (0, 1, 3) for e in ("exr", "png")]
     assert os.path.isfile(out / "sequence.mp4")
     stamps = {n: os.path.getmtime(out / "frames" / n) for n in names}
-    os.system(f"cp {plain_sequence / 'depth' / '002.png'} {bad}")
-    again = render_sequence(str(broken / "scene.toml"), str(out), workers=0, progress=False)
+    shutil.copy(plain_sequence / "depth" / "002.png", bad)
+    again = render_sequence(str(broken / "scene.toml"), str(out), opts())
     statuses = [r["status"] for r in again["per_frame"]]
     assert statuses == ["skipped (finished before)"] * 2 + ["done", "skipped (finished before)"]
     assert all(os.path.getmtime(out / "frames" / n) == t for n, t in stamps.items())
 
 
+def test_fusion_off_uses_single_frame_maps(plain_sequence, tmp_path):
+    """fusion = false: no fused map (report's fusion null, no fusion.png, no per-frame
+    stats), every frame rendered from its own depth map."""
+    scene = tmp_path / "scene.toml"
+    scene.write_text(
+        (plain_sequence / "scene.toml")
+        .read_text()
+        .replace("fusion = true", "fusion = false")
+        .replace('path = "."', f'path = "{plain_sequence}"')
+        .replace('"cube.obj"', f'"{plain_sequence / "cube.obj"}"')
+        .replace('"env.exr"', f'"{plain_sequence / "env.exr"}"')
+    )
+    report = render_sequence(str(scene), str(tmp_path / "o"), opts())
+    assert report["failed"] == [] and report["fusion"] is None
+    assert all(not r["fusion"] for r in report["per_frame"])
+    assert not os.path.exists(tmp_path / "o" / "fusion.png")
+
+
 def test_frame_range_selects_and_validates(plain_sequence, tmp_path):
     """--frames "1:3" renders frames 1 and 2; a range selecting none is an InputError."""
-    report = render_sequence(
-        str(plain_sequence / "scene.toml"), str(tmp_path / "o"), frames="1:3", workers=0, progress=False
-    )
+    report = render_sequence(str(plain_sequence / "scene.toml"), str(tmp_path / "o"), opts(frames="1:3"))
     assert report["frames"] == [1, 2]
     with pytest.raises(mixray.InputError, match="selects no frame"):
-        render_sequence(str(plain_sequence / "scene.toml"), str(tmp_path / "o"), frames="7:9", workers=0)
+        render_sequence(str(plain_sequence / "scene.toml"), str(tmp_path / "o"), opts(frames="7:9"))

@@ -49,3 +49,4 @@ class FilterSettings:
     depth_tolerance: float = 0.05  # relative
     symmetric_min_taps: int = 3  # the least reach a pass's one-sided cut leaves (``PixelGrid.symmetric_reach``)
     bf: float = 2.0  # band of the clamped cosine, fourier.bf_cosine()
+    calibrated_spp: float = 16.0  # samples per pixel width_factor was set at: more narrow the kernel (accumulation)

@@ -30,6 +30,7 @@ import numpy as np
 from ...timing import section
 from ..buffers import Buffers
 from ..fourier import brho_phong
+from .accumulation import narrow_sigmas
 from .bands import DirectBand, by_nearest_exponent, normal_bands, pixel_bands
 from .demodulation import IrradianceMap, demodulators
 from .grid import PixelGrid, Window
@@ -114,10 +115,12 @@ class AxisAlignedFilter:
         self.lobe_bands = {n: brho_phong(n) for n in lobe_exponents}
         self.settings = settings or FilterSettings()
 
-    def __call__(self, buffers: Buffers, profile: dict | None = None) -> tuple[dict, dict]:
+    def __call__(self, buffers: Buffers, profile: dict | None = None, spp: dict | None = None) -> tuple[dict, dict]:
         """Filtered copies of the AOV_BUFFERS buffers and the composite's M (numpy, by
         name), and their AOVs (``band_<buffer>`` in rad / m, ``sigma_px_<buffer>``);
-        ``profile``: where given, the sections' wall times (s) are added to it."""
+        ``profile``: where given, the sections' wall times (s) are added to it; ``spp``:
+        {buffer: H x W effective samples per pixel} of accumulated buffers, which narrow
+        their kernels (``accumulation``; a frame's own buffers keep the band's width)."""
         grid = PixelGrid(*self.shape_hw)
         with section(profile, "filter.bands"):
             inputs = filter_inputs(grid, buffers)
@@ -125,7 +128,7 @@ class AxisAlignedFilter:
             brho = by_nearest_exponent(exponent, self.lobe_bands, dr.zeros(mi.Float, dr.width(exponent)))
             bands = pixel_bands(grid, inputs, brho, self.camera_pos, self.settings, self.direct_band, self.env_band)
         angular = normal_bands(self.settings, brho)
-        filtered, sig_px = self.run_passes(grid, inputs, bands, angular, profile)
+        filtered, sig_px = self.run_passes(grid, inputs, bands, angular, profile, spp)
         with section(profile, "filter.to_numpy"):
             aovs = {
                 **per_array({f"band_{k}": bands[k] for k in AOV_BUFFERS}, grid.to_numpy),
@@ -134,7 +137,9 @@ class AxisAlignedFilter:
             out = {k: grid.to_numpy(v) for k, v in filtered.items()}
         return out, aovs
 
-    def run_passes(self, grid: PixelGrid, inputs: Buffers, bands: dict, angular: dict, profile: dict | None = None):
+    def run_passes(
+        self, grid: PixelGrid, inputs: Buffers, bands: dict, angular: dict, profile: dict | None = None, spp=None
+    ):
         """The separable passes over ``inputs`` (``filter_inputs``) with per-pixel ``bands``
         (rad / m) and normal bands ``angular`` (rad^-1): (filtered mi.Vector3f per AOV_BUFFERS
         buffer and the composite's "M", sigma in pixels per buffer)."""
@@ -145,6 +150,8 @@ class AxisAlignedFilter:
         sig_px = per_array(
             bands, lambda b: dr.minimum(s.width_factor / dr.maximum(b, 1e-6) / dr.maximum(metres_per_px, 1e-6), cap)
         )
+        if spp:
+            sig_px = narrow_sigmas(sig_px, spp, grid.to_drjit, s.calibrated_spp)
         values = {k: [getattr(inputs, k)[c] for c in range(3)] for k in BUFFER_BANDS}
         sun = {
             k: [getattr(inputs, v)[c] for c in range(3)]

@@ -1,0 +1,262 @@
+"""Temporal stage: the tracer's irradiance buffers accumulated across the frames of a
+sequence, between the tracer and the filter (as SVGF / A-SVGF, for mixray's buffer kinds).
+
+The real world is static and the virtual objects are placed in world space with known
+camera poses, so a pixel's earlier samples are found by reprojection: the surface it sees
+(its kind's ``position_*``, world metres) is projected into the previous camera and the
+history read there bilinearly, each of the four taps kept only where the previous frame saw
+the same kind of surface (real: it held real samples; virtual: the same ``object_id``) at
+the projected depth (relative ``depth_tolerance``) with a normal within ``normal_angle_deg``.
+Pixels with no tap left (disocclusions, the image border) start afresh: the spatial filter
+alone.
+
+Per kind (real: E_dir_r, E_dir_rv, E_ind_r, E_ind_rv and their sun parts; virtual: E_dir_v,
+E_ind_v, E_sun_v) one history, one alpha and one rejection: E_r and E_rv share them, so the
+matte E_rv / E_r keeps the correlation of its shared samples. The blend is
+history' = (1 - alpha) history + alpha current with alpha = max(1 / L, 1 / max_history), L
+the history length in frames (a cumulative mean up to max_history frames, then an
+exponential one). A temporal-gradient test resets it where the lighting changed (a moved
+object's shadow, a light): the difference between the current frame's and the history's
+local means (``window_px`` box over the pixels holding both) is compared with the noise of
+the current mean (the window's variance over its sample count); beyond ``gradient_reset``
+standard deviations the history is dropped, between ``gradient_keep`` and that it is
+shortened in proportion. A virtual object whose placement changed since the previous frame
+loses its pixels' history outright.
+
+The view-dependent glossy term (L_glossy and its parts) is not accumulated: its history is
+rejected every frame (a reflection moves with the camera, not with the surface), so it is
+filtered from the frame's own samples.
+
+Out: the accumulated buffers and, per accumulated buffer, the effective samples per pixel
+1 / sum_i (w_i^2 / n_i) (w_i the blend's weight of frame i, n_i that frame's samples of the
+kind in the pixel), which the filter narrows with (``filtering.accumulation``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .camera import backproject
+from .environment import LUMINANCE
+
+REAL_BUFFERS = ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv", "E_sun_r", "E_sun_rv")
+VIRTUAL_BUFFERS = ("E_dir_v", "E_ind_v", "E_sun_v")
+# The sums whose local means the gradient test compares, per kind.
+GRADIENT_SUMS = {"real": (("E_dir_rv", "E_ind_rv"), ("E_dir_r", "E_ind_r")), "virtual": (("E_dir_v", "E_ind_v"),)}
+_NO_KEY = -1  # a pixel that holds no sample of the kind
+_MOVED_KEY = -2  # a virtual pixel of an object that moved: matches nothing
+
+
+@dataclass
+class TemporalSettings:
+    max_history: float = 16.0  # frames: alpha >= 1 / max_history
+    depth_tolerance: float = 0.02  # relative difference of camera z between a pixel and its reprojection
+    normal_angle_deg: float = 25.0
+    window_px: int = 5  # the gradient test's box
+    gradient_keep: float = 2.0  # standard deviations below which the history is kept whole
+    gradient_reset: float = 4.0  # and above which it is dropped
+    relative_floor: float = 0.02  # the test's noise floor, relative to the local mean (noise-free buffers)
+
+
+@dataclass
+class View:
+    """A frame's camera: ``intrinsics`` (render.camera.Intrinsics) and ``cam_to_world`` (4 x 4)."""
+
+    intrinsics: object
+    cam_to_world: np.ndarray
+
+
+@dataclass
+class Geometry:
+    """Per pixel of one frame and one kind: the surface's camera z (m) in that frame's
+    camera, its unit world normal, its key (0 real, 1 + object index virtual, < 0 none)."""
+
+    z: np.ndarray
+    normal: np.ndarray
+    key: np.ndarray
+
+
+def camera_points(points_world: np.ndarray, view: View) -> np.ndarray:
+    """World points (... x 3, m) in the camera frame of ``view`` (... x 3, m, float32)."""
+    pose = np.asarray(view.cam_to_world, np.float64)
+    q = points_world.astype(np.float32) - pose[:3, 3].astype(np.float32)
+    # Per component, not a matrix product: BLAS threads contend with the renderer's.
+    return np.stack([sum(q[..., i] * np.float32(pose[i, j]) for i in range(3)) for j in range(3)], axis=-1)
+
+
+def pixel_centre_points(position_world: np.ndarray, view: View) -> tuple[np.ndarray, np.ndarray]:
+    """(camera z (m), world points (m)) of the surface through each pixel centre at the
+    depth of ``position_world`` (H x W x 3, the pixel's mean sample position, jittered within
+    the pixel): reprojecting the centres, a still camera reads its history unresampled."""
+    z = camera_points(position_world, view)[..., 2]
+    cam = backproject(z, view.intrinsics)
+    pose = np.asarray(view.cam_to_world, np.float64)
+    world = np.stack([sum(cam[..., j] * np.float32(pose[i, j]) for j in range(3)) for i in range(3)], axis=-1)
+    return z, (world + pose[:3, 3].astype(np.float32)).astype(np.float32)
+
+
+def _weighted_sum(x: np.ndarray, cols: list, weights) -> np.ndarray:
+    """sum_k weights[k] x[..., cols[k]] (per component, as camera_points)."""
+    return sum(x[..., c] * np.float32(wt) for c, wt in zip(cols, weights))
+
+
+def warp(prev: Geometry, prev_view: View, images: np.ndarray, points_world: np.ndarray, cur: Geometry, settings):
+    """The previous frame's ``images`` (H x W x C) read at each current pixel's reprojection:
+    (H x W x C warped, H x W bool valid). ``points_world``: the current pixels' surface (m);
+    a bilinear tap counts where the previous pixel's key equals the current one, its camera
+    z is within ``settings.depth_tolerance`` of the projected z and its normal within
+    ``settings.normal_angle_deg``; valid where any tap counts (its weights renormalised).
+    Only pixels with a key (>= 0) are reprojected."""
+    h, w = prev.z.shape
+    out = np.zeros((h * w, images.shape[-1]), np.float32)
+    valid = np.zeros(h * w, bool)
+    act = np.flatnonzero(cur.key.ravel() >= 0)
+    p = camera_points(points_world.reshape(-1, 3)[act], prev_view)
+    z = p[:, 2]
+    zs = np.where(z > 1e-6, z, 1.0)
+    u, v = prev_view.intrinsics.project(p[:, 0], p[:, 1], zs)
+    u0, v0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+    fu, fv = (u - u0).astype(np.float32)[:, None], (v - v0).astype(np.float32)[:, None]
+    du, dv = np.array([0, 1, 0, 1]), np.array([0, 0, 1, 1])
+    uu, vv = u0[:, None] + du, v0[:, None] + dv
+    taps = np.where(du, fu, 1 - fu) * np.where(dv, fv, 1 - fv)
+    inside = (z > 1e-6)[:, None] & (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
+    idx = np.where(inside, vv * w + uu, 0)
+    normal = cur.normal.reshape(-1, 3)[act]
+    ok = (
+        inside
+        & (prev.key.ravel()[idx] == cur.key.ravel()[act][:, None])
+        & (np.abs(prev.z.ravel()[idx] - z[:, None]) <= settings.depth_tolerance * zs[:, None])
+        & (
+            np.einsum("nkc,nc->nk", np.take(prev.normal.reshape(-1, 3), idx, axis=0), normal)
+            >= math.cos(math.radians(settings.normal_angle_deg))
+        )
+    )
+    taps = np.where(ok, taps, 0.0).astype(np.float32)
+    total = taps.sum(axis=1)
+    good = total > 1e-3
+    weights = taps[good] / total[good, None]
+    out[act[good]] = np.einsum("nk,nkc->nc", weights, np.take(images.reshape(h * w, -1), idx[good], axis=0))
+    valid[act[good]] = True
+    return out.reshape(images.shape), valid.reshape(h, w)
+
+
+def _box_means(channels: list, mask: np.ndarray, size: int) -> tuple[list, np.ndarray]:
+    """(per H x W channel its mean over the ``mask`` pixels of each size x size box, their count)."""
+    import cv2
+
+    m = mask.astype(np.float32)
+    stack = np.stack([m, *(c * m for c in channels)], axis=-1).astype(np.float32)
+    boxed = cv2.blur(stack, (size, size))
+    frac = np.maximum(boxed[..., 0], 1e-6)
+    return [boxed[..., i + 1] / frac for i in range(len(channels))], frac * size * size
+
+
+@dataclass
+class _KindHistory:
+    geometry: Geometry
+    values: np.ndarray  # H x W x 3k, the kind's accumulated buffers side by side
+    length: np.ndarray  # H x W, history length in frames
+    q: np.ndarray  # H x W, sum_i w_i^2 / n_i: 1 / effective samples per pixel
+
+
+class TemporalAccumulator:
+    """The temporal stage's state across the frames of one sequence: feed it each frame's
+    tracer buffers in order (``__call__``); ``reset`` starts afresh (a cut)."""
+
+    def __init__(self, settings: TemporalSettings | None = None):
+        self.settings = settings or TemporalSettings()
+        self.reset()
+
+    def reset(self) -> None:
+        self.view: View | None = None
+        self.kinds: dict[str, _KindHistory] = {}
+        self.placements: list[np.ndarray] = []
+
+    def __call__(self, buffers, view: View, spp_frame: int, placements=()) -> tuple[object, dict[str, np.ndarray]]:
+        """(the NumPy ``buffers`` with each kind's irradiance buffers accumulated, {buffer:
+        H x W effective samples per pixel}); ``spp_frame``: the frame's samples per pixel,
+        ``placements``: the virtual objects' 4 x 4 world-from-object matrices this frame."""
+        placements = [np.asarray(p, np.float64) for p in placements]
+        moved = [
+            i + 1
+            for i, p in enumerate(placements)
+            if i >= len(self.placements) or not np.allclose(p, self.placements[i], atol=1e-9)
+        ]
+        out, spp = {}, {}
+        m = buffers.M
+        for kind, names, holds in (
+            ("real", REAL_BUFFERS, m > 0),
+            ("virtual", VIRTUAL_BUFFERS, m < 1),
+        ):
+            names = [k for k in names if getattr(buffers, k) is not None]
+            samples = np.where(holds, (m if kind == "real" else 1 - m) * spp_frame, 0.0).astype(np.float32)
+            geometry, lookup, points = self._geometry(buffers, view, kind, holds, moved)
+            current = np.concatenate([getattr(buffers, k) for k in names], axis=-1).astype(np.float32)
+            state = self._blend(kind, names, current, samples, (geometry, lookup), points)
+            self.kinds[kind] = state
+            # One array per kind: its buffers share a kernel in the filter where they shared one before.
+            kind_spp = np.where(holds, 1.0 / np.maximum(state.q, 1e-12), float(spp_frame)).astype(np.float32)
+            for j, k in enumerate(names):
+                out[k] = state.values[..., 3 * j : 3 * j + 3]
+                spp[k] = kind_spp
+        self.view, self.placements = view, placements
+        return replace(buffers, **out), spp
+
+    def _geometry(self, buffers, view: View, kind: str, holds: np.ndarray, moved: list):
+        """(Geometry in ``view``, the same with the pixels of moved objects keyed to match
+        nothing, world points) of the kind's surface in this frame."""
+        suffix = "r" if kind == "real" else "v"
+        ids = np.zeros(holds.shape, np.int32) if kind == "real" else buffers.object_id.astype(np.int32)
+        key = np.where(holds, ids, _NO_KEY).astype(np.int32)
+        z, points = pixel_centre_points(getattr(buffers, f"position_{suffix}"), view)
+        geometry = Geometry(z, getattr(buffers, f"normal_{suffix}").astype(np.float32), key)
+        lookup = replace(geometry, key=np.where(np.isin(ids, moved) & holds, _MOVED_KEY, key).astype(np.int32))
+        return geometry, lookup, points
+
+    def _blend(self, kind, names, current, samples, geometries: tuple, points) -> _KindHistory:
+        """The kind's history after this frame; ``geometries``: (the frame's surface, the same
+        keyed for the look-up), ``points``: its pixel centres' world points (m)."""
+        geometry, lookup = geometries
+        s = self.settings
+        holds = samples > 0
+        prev = self.kinds.get(kind)
+        h, w = samples.shape
+        if prev is None or prev.values.shape != current.shape:
+            hist, valid = np.zeros_like(current), np.zeros((h, w), bool)
+            length, q = np.zeros((h, w), np.float32), np.zeros((h, w), np.float32)
+        else:
+            stacked = np.concatenate([prev.values, prev.length[..., None], prev.q[..., None]], axis=-1)
+            warped, valid = warp(prev.geometry, self.view, stacked, points, lookup, s)
+            hist, length, q = warped[..., :-2], warped[..., -2], warped[..., -1]
+            valid &= holds & (length > 0)
+        drop = self._gradient(kind, names, current, hist, valid, length)
+        length = np.where(valid, 1.0 + (1.0 - drop) * length, 1.0)
+        alpha = np.maximum(1.0 / length, 1.0 / s.max_history)
+        values = hist + alpha[..., None] * (current - hist)
+        q = np.square(1 - alpha) * q + np.square(alpha) / np.maximum(samples, 1e-6)
+        length = np.minimum(np.where(holds, length, 0.0), s.max_history)
+        values = np.where(holds[..., None], values, current)
+        return _KindHistory(geometry, values.astype(np.float32), length.astype(np.float32), q.astype(np.float32))
+
+    def _gradient(self, kind, names, current, hist, valid, length) -> np.ndarray:
+        """Per pixel, the share of the history the gradient test drops (0 keep .. 1 reset)."""
+        s = self.settings
+        drop = np.zeros(valid.shape, np.float32)
+        if not valid.any():
+            return drop
+        for parts in GRADIENT_SUMS[kind]:
+            if any(p not in names for p in parts):
+                continue
+            cols = [3 * names.index(p) + c for p in parts for c in range(3)]
+            weights = np.tile(LUMINANCE, len(parts))
+            cur, old = _weighted_sum(current, cols, weights), _weighted_sum(hist, cols, weights)
+            (cur_mean, cur_sq, hist_mean), count = _box_means([cur, cur * cur, old], valid, s.window_px)
+            cur_var = np.maximum(cur_sq - cur_mean * cur_mean, 0.0)
+            noise = np.sqrt(cur_var / np.maximum(count, 1.0) * (1.0 + 1.0 / np.maximum(length, 1.0)))
+            z = np.abs(cur_mean - hist_mean) / (noise + s.relative_floor * np.abs(hist_mean) + 1e-12)
+            drop = np.maximum(drop, np.clip((z - s.gradient_keep) / (s.gradient_reset - s.gradient_keep), 0.0, 1.0))
+        return np.where(valid, drop, 1.0)
