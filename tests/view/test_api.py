@@ -4,6 +4,8 @@ session did; requests from elsewhere, with no token or to paths outside the app 
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 import mixray
@@ -74,12 +76,24 @@ def test_add_delete_and_bad_input_keep_serving(viewer, tmp_path):
     assert outside.status_code == 400
     big = client.post("/api/upload?name=big.obj", content=b"v 0 0 0\n" * 1000)
     assert big.status_code == 400 and "limit" in big.json()["error"]
-    gltf = b'{"asset": {"version": "2.0"}, "buffers": [{"uri": "/etc/passwd", "byteLength": 4}]}'
+    gltf = (
+        b'{"asset": {"version": "2.0"}, "buffers": [{"uri": "/etc/passwd", "byteLength": 4}], "bufferViews": '
+        b'[{"buffer": 0, "byteLength": 4}], "accessors": [{"bufferView": 0, "componentType": 5126, "count": 1, '
+        b'"type": "SCALAR"}], "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}], "nodes": [{"mesh": 0}], '
+        b'"scenes": [{"nodes": [0]}]}'
+    )
     refused = client.post("/api/upload?name=evil.gltf", content=gltf)
-    assert refused.status_code == 400
+    assert (
+        refused.status_code == 400 and "/etc/passwd" in refused.json()["error"] and "refused" in refused.json()["error"]
+    )
     with open(f"{session.doc.base}/card.obj", "rb") as fh:
         ok = client.post("/api/upload?name=card2.obj", content=fh.read())
     assert ok.json()["mesh"] == "upload/card2.obj"
+    index = client.post("/api/objects", json={"mesh": "upload/card2.obj", "translate": [0, 0, 0.9]}).json()["index"]
+    saved = client.post("/api/save", json={"name": "with_upload.toml"}).json()["path"]
+    assert os.path.isfile(os.path.join(os.path.dirname(saved), "card2.obj"))  # copied beside it
+    assert len(mixray.load_scene(saved).objects) == 2 and 'mesh = "card2.obj"' in open(saved).read()
+    assert client.delete(f"/api/objects/{index}").status_code == 200
     assert client.get("/api/scene").status_code == 200 and len(session.doc.objects) == 1
 
 

@@ -17,7 +17,7 @@ import json
 import os
 import secrets
 from dataclasses import dataclass, field
-from http.cookies import SimpleCookie
+from http.cookies import CookieError, SimpleCookie
 from importlib import resources
 from urllib.parse import parse_qs
 
@@ -83,7 +83,11 @@ class Guard:
         if scope["type"] == "websocket" and origin is None:
             return "WebSocket without an Origin"
         query = parse_qs(scope.get("query_string", b"").decode("latin-1"))
-        cookie = SimpleCookie(headers.get("cookie", ""))
+        cookie = SimpleCookie()
+        try:
+            cookie.load(headers.get("cookie", ""))
+        except CookieError:
+            return "malformed Cookie header"
         offered = [
             *query.get("token", []),
             headers.get(TOKEN_HEADER, ""),
@@ -193,8 +197,10 @@ def create_app(session: Session, config: ViewConfig) -> Starlette:
     async def place_object(request: Request):
         index = int(request.path_params["index"])
         body = await _json(request)
-        edit, translate = await run_in_threadpool(session.place, index, body.get("x"), body.get("y"))
-        return JSONResponse({"edit_id": edit, "translate": translate})
+        edit, change = await run_in_threadpool(
+            session.place, index, body.get("x"), body.get("y"), body.get("align", False)
+        )
+        return JSONResponse({"edit_id": edit, **change})
 
     @api
     async def add_object(request: Request):
@@ -238,7 +244,10 @@ def create_app(session: Session, config: ViewConfig) -> Starlette:
         rec = session.published
         if rec is None:
             return JSONResponse({"object": None})
-        x, y = float(request.query_params.get("x", -1)), float(request.query_params.get("y", -1))
+        try:
+            x, y = float(request.query_params["x"]), float(request.query_params["y"])
+        except (KeyError, ValueError) as exc:
+            raise InputError("GET /api/pick", "x", "give x and y, fractions of the image in [0, 1]") from exc
         if not (0 <= x <= 1 and 0 <= y <= 1):
             raise InputError("GET /api/pick", "x", "x and y are fractions of the image in [0, 1]")
         h, w = rec.shape_hw

@@ -144,7 +144,13 @@ def bench_browser(scene_path: str, steps: int = 30, port: int = 8766, screenshot
                 page.mouse.move(box["x"] + fx * box["width"], y0)
                 time.sleep(0.1)
             page.mouse.up()
-            page.wait_for_timeout(4000)  # the page reports its latencies every 2 s
+            last = session.edit_id
+            page.wait_for_function(  # the edit's full frame on screen
+                f"(() => {{ const t = document.getElementById('status').textContent;"
+                f" return t.includes('full') && Number(t.split(' ')[1]) >= {last}; }})()",
+                timeout=120000,
+            )
+            page.wait_for_timeout(2500)  # the page reports its latencies every 2 s
             if screenshot:
                 page.screenshot(path=screenshot)
             stats = page.evaluate("fetch('/api/stats').then(r => r.json())")

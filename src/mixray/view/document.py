@@ -176,7 +176,7 @@ class SceneDocument:
     def _saved_table(self, entry: ObjectEntry, originals, folder: str):
         values = dict(entry.table)
         if entry.upload_name is not None:
-            name = _free_name(folder, entry.upload_name)
+            name = free_name(folder, entry.upload_name)
             shutil.copyfile(entry.table["mesh"], os.path.join(folder, name))
             values["mesh"] = name
         if entry.origin is None:
@@ -190,7 +190,7 @@ class SceneDocument:
         return table
 
 
-def _free_name(folder: str, name: str) -> str:
+def free_name(folder: str, name: str) -> str:
     """``name``, or ``stem-N.ext`` for the first N that names no file in ``folder``."""
     stem, ext = os.path.splitext(name)
     candidate, n = name, 1
@@ -203,4 +203,4 @@ def _free_name(folder: str, name: str) -> str:
 def default_save_name(scene_path: str) -> str:
     """The first ``<stem>.edited[-N].toml`` beside the scene that does not exist yet."""
     stem = os.path.splitext(os.path.basename(scene_path))[0]
-    return _free_name(os.path.dirname(os.path.abspath(scene_path)), f"{stem}.edited.toml")
+    return free_name(os.path.dirname(os.path.abspath(scene_path)), f"{stem}.edited.toml")

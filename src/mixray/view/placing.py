@@ -12,6 +12,7 @@ import numpy as np
 from ..errors import InputError
 from ..io.meshes import MeshPart
 from ..render.camera import backproject
+from ..render.environment import euler_xyz_matrix
 from ..render.virtual import Placement
 
 MAX_VERTICES = 20000  # an object's vertices kept for placing (every k-th beyond this)
@@ -64,6 +65,22 @@ def object_frame_vertices(obj) -> np.ndarray:
         points.append(np.asarray(world, np.float64) @ inverse[:3, :3].T + inverse[:3, 3])
     v = np.concatenate(points)
     return v[:: max(1, len(v) // MAX_VERTICES)]
+
+
+def aligned_rotate(placement: Placement, normal: np.ndarray) -> list:
+    """XYZ Euler degrees (fixed axes, as ``rotate``) of the placement's rotation turned by the
+    least rotation that takes the object's up axis (its +y, the OBJ / glTF convention) onto
+    the unit ``normal``."""
+    from scipy.spatial.transform import Rotation
+
+    rotation = euler_xyz_matrix(placement.rotate)
+    up, n = rotation[:, 1], normal / max(np.linalg.norm(normal), 1e-12)
+    axis = np.cross(up, n)
+    angle = np.arctan2(np.linalg.norm(axis), float(up @ n))
+    if np.linalg.norm(axis) < 1e-12:  # parallel, or opposite: turn about any axis across up
+        axis = np.cross(up, [1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.cross(up, [0.0, 0.0, 1.0])
+    turn = Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle).as_matrix()
+    return [float(a) for a in Rotation.from_matrix(turn @ rotation).as_euler("xyz", degrees=True)]
 
 
 def drop_on_surface(rest: np.ndarray, placement: Placement, point: np.ndarray, normal: np.ndarray) -> list:

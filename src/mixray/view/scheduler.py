@@ -2,8 +2,8 @@
 and work items (apply the edits, a preview, a full frame, an accumulated frame, the next
 sequence frame) chosen one at a time, so that a newer edit always comes first.
 
-Rules: the pending edits are drained and applied together before anything else; a preview
-follows every change; a full frame starts only once no edit has come for ``settle_s``; a
+Rules: a preview follows every change, before newer edits are applied; the pending edits are
+drained and applied together (a run of moves of one object as its last move); a full frame starts only once no edit has come for ``settle_s``; a
 frame that finishes after a newer edit was received is dropped (``stale``); a frame is
 published only if it is newer than the one on show (edit id, then a new sequence frame,
 then full over preview, then more samples). A full frame rendered in tiles (once the
@@ -34,6 +34,22 @@ class Op:
     edit_id: int  # 0: a call on the render thread that is no edit
     apply: object  # callable run on the render thread
     future: Future | None = None
+    key: object = None  # ops of one key replace each other: only the last of a run is applied
+
+
+def coalesced(ops: list) -> list:
+    """``ops`` without those that a later op of the same key replaces before any op without
+    a key (which may change what the keys mean: an object deleted, say)."""
+    kept, seen = [], set()
+    for op in reversed(ops):
+        if op.key is None:
+            seen.clear()
+        elif op.key in seen:
+            continue
+        else:
+            seen.add(op.key)
+        kept.append(op)
+    return kept[::-1]
 
 
 @dataclass
@@ -73,15 +89,16 @@ class Scheduler:
 
     # ---- any thread -----------------------------------------------------------------------
 
-    def submit(self, apply, wait: bool = False) -> int:
+    def submit(self, apply, wait: bool = False, key=None) -> int:
         """Queue ``apply`` as a new edit (call with ``lock`` held to keep it in order with the
-        state it reads); returns its id, after it ran when ``wait`` (its error raised here)."""
+        state it reads; ``key``: see ``Op``); returns its id, after it ran when ``wait`` (its
+        error raised here)."""
         future = Future() if wait else None
         with self.lock:
             self.edit_id += 1
             now = time.monotonic()
             self.received["preview"][self.edit_id] = self.received["full"][self.edit_id] = self.last_edit_t = now
-            self.ops.append(Op(self.edit_id, apply, future))
+            self.ops.append(Op(self.edit_id, apply, future, key))
             self.lock.notify_all()
             edit_id = self.edit_id
         if future is not None:
@@ -169,6 +186,9 @@ class Scheduler:
         """The next piece of work (``lock`` held), waiting for one; None once stopped."""
         while not self.stopped:
             now = time.monotonic()
+            if self.applied > self.previewed:  # before newer edits: a drag shows every other state at worst
+                self.previewed = edit = self.applied
+                return WorkItem("preview", edit, partial(self.worker.preview, edit))
             if self.ops:
                 ops = list(self.ops)
                 self.ops.clear()
@@ -176,9 +196,6 @@ class Scheduler:
             if self.playing and now >= self.next_tick:
                 self.next_tick = now + 1.0 / self.playback_fps
                 return WorkItem("advance", self.applied, self.advance)
-            if self.applied > self.previewed:
-                self.previewed = edit = self.applied
-                return WorkItem("preview", edit, partial(self.worker.preview, edit))
             quiet = now - self.last_edit_t >= self.settle_s
             if not self.playing and quiet and self.full_done != self.applied:
                 self.full_done = edit = self.applied
@@ -194,7 +211,7 @@ class Scheduler:
         return None
 
     def apply(self, ops: list) -> None:
-        for op in ops:
+        for op in coalesced(ops):
             try:
                 result = op.apply()
             except Exception as exc:
@@ -205,9 +222,10 @@ class Scheduler:
                 continue
             if op.future is not None:
                 op.future.set_result(result)
-            if op.edit_id:
-                self.applied = max(self.applied, op.edit_id)
-                self.full_done = None
+        edits = [op.edit_id for op in ops if op.edit_id]
+        if edits:  # the replaced edits too: the state they asked for is part of the last one's
+            self.applied = max(self.applied, *edits)
+            self.full_done = None
 
     def advance(self):
         rec = self.worker.advance()

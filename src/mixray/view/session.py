@@ -8,6 +8,7 @@ object tables when received (any thread); Dr.Jit and Mitsuba calls run on the re
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 import time
 from dataclasses import dataclass, replace
@@ -18,15 +19,17 @@ from ..render.environment import make_environment
 from ..render.pipeline import Renderer
 from ..render.resample import resize_color, resize_depth, scale_intrinsics
 from .accumulate import Accumulator, accumulated_frame
-from .document import ObjectEntry, SceneDocument, placement_fields, table_placement
+from .document import ObjectEntry, SceneDocument, free_name, placement_fields, table_placement
 from .frames import FrameRecord
-from .placing import drop_on_surface, object_frame_vertices, surface_at
+from .placing import aligned_rotate, drop_on_surface, object_frame_vertices, surface_at
 from .scheduler import Scheduler
 
 
 @dataclass
 class ViewSettings:
     preview_scale: int = 4  # the preview renders 1 / preview_scale of the width and height
+    preview_aa: int = 2  # primary samples per pixel of the preview (times its secondary ones: 8 spp)
+    preview_secondary: int = 4
     settle_s: float = 0.2  # quiet time after an edit before a full frame starts
     max_frames: int = 16  # full frames accumulated on a still scene
     playback_fps: float = 15.0  # the most frames per second a sequence plays at
@@ -96,7 +99,9 @@ class Session:
         self.scheduler.thread.start()
 
     def stop(self) -> None:
+        """Stop the render thread and drop the uploads (a saved scene has its own copies)."""
         self.scheduler.stop()
+        shutil.rmtree(self.uploads, ignore_errors=True)
 
     def set_up(self) -> None:
         """Both renderers built and their kernels compiled (a first preview and full frame)."""
@@ -115,8 +120,8 @@ class Session:
 
     # ---- edits (request threads) ------------------------------------------------------
 
-    def _submit(self, apply) -> int:
-        return self.scheduler.submit(apply)
+    def _submit(self, apply, key=None) -> int:
+        return self.scheduler.submit(apply, key=key)
 
     def _call(self, fn):
         return self.scheduler.call(fn)
@@ -135,18 +140,24 @@ class Session:
             entry.table.update(values)
             entry.edited |= set(values)
             placement = table_placement(entry.table)
-            return self._submit(lambda: self._apply_move(index, placement))
+            return self._submit(lambda: self._apply_move(index, placement), key=("move", index))
 
-    def place(self, index: int, x: float, y: float) -> tuple[int, list]:
+    def place(self, index: int, x: float, y: float, align: bool = False) -> tuple[int, dict]:
         """Move object ``index`` onto the real surface seen at (x, y) (fractions of the image's
-        width and height): its lowest point along the surface normal touches the surface."""
+        width and height): its lowest point along the surface normal touches the surface,
+        its up axis first turned onto the normal where ``align``. Returns (edit id, the new
+        translate and, where aligned, rotate)."""
         where = f"POST /api/objects/{index}/place"
+        if not isinstance(align, bool):
+            raise InputError(where, "align", f"expected true or false, got {align!r}")
         with self._lock:
             entry = self._entry(index, where)
-            rest = self._rest[index]
             point, normal = self.surface.at(x, y, where)
-            translate = drop_on_surface(rest, table_placement(entry.table), point, normal)
-        return self.move(index, {"translate": translate}), translate
+            placement = table_placement(entry.table)
+            change = {"rotate": aligned_rotate(placement, normal)} if align else {}
+            placement = replace(placement, **{k: tuple(v) for k, v in change.items()})
+            change["translate"] = drop_on_surface(self._rest[index], placement, point, normal)
+            return self.move(index, change), change
 
     def set_material(self, index: int, body) -> int:
         where = f"PATCH /api/objects/{index}"
@@ -214,14 +225,17 @@ class Session:
         base = os.path.basename(name or "")
         if base != name or not base or base.startswith(".") or os.path.splitext(base)[1].lower() not in MESH_FORMATS:
             raise InputError(name, "upload", f"give a plain file name ending in one of {list(MESH_FORMATS)}")
-        folder = tempfile.mkdtemp(dir=self.uploads)
-        path = os.path.join(folder, base)
-        with open(path, "wb") as fh:
-            fh.write(data)
-        self._call(lambda: self._parse({"mesh": path}, len(self.doc.objects)))  # refused before it is kept
-        final = os.path.join(self.uploads, base)
-        os.replace(path, final)
-        return f"upload/{base}"
+        folder = tempfile.mkdtemp(dir=self.uploads)  # alone in a folder: a glTF can name no other upload
+        try:
+            path = os.path.join(folder, base)
+            with open(path, "wb") as fh:
+                fh.write(data)
+            self._call(lambda: self._parse({"mesh": path}, len(self.doc.objects)))  # refused before it is kept
+            name = free_name(self.uploads, base)  # an earlier upload of the name stays as its objects have it
+            os.replace(path, os.path.join(self.uploads, name))
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+        return f"upload/{name}"
 
     # ---- render-thread parts of the edits ----------------------------------------------
 
@@ -275,7 +289,11 @@ class Session:
     # ---- the render thread: the scheduler's worker ------------------------------------------
 
     def preview(self, edit_id: int) -> FrameRecord:
-        return self._record(self.preview_renderer.render(seed=self.scene.trace.seed), edit_id, "preview")
+        settings = self.settings
+        frame = self.preview_renderer.render(
+            seed=self.scene.trace.seed, aa=settings.preview_aa, secondary=settings.preview_secondary
+        )
+        return self._record(frame, edit_id, "preview")
 
     def full(self, edit_id: int) -> FrameRecord | None:
         if not self._exact:

@@ -166,7 +166,7 @@ canvas.addEventListener("pointerdown", async (event) => {
 
 canvas.addEventListener("pointermove", (event) => {
   if (!state.dragging) return;
-  state.pendingDrag = fractions(event);
+  state.pendingDrag = { ...fractions(event), align: event.shiftKey };
   if (!state.inFlight) sendDrag();
 });
 
