@@ -85,14 +85,20 @@ def test_unseen_copy_refuses_a_colour_outside_the_scene_folder(tmp_path):
         unseen_copy(str(scene), str(tmp_path / "copies"), 0)
 
 
-def test_run_child_reports_the_childs_own_peak_memory_and_its_error():
-    """A child that touches 400 MiB peaks above 0.39 GiB (resident: the pages are written)
-    and below 2 GiB (the interpreter and NumPy add ~30 MiB); a failing child's error names
-    its exit code and its last stderr line."""
-    code = "import numpy as np; a = np.ones(400 * 2**20, np.uint8); print(int(a.sum()))"
+def test_a_childs_peak_memory_is_its_own_not_its_parents():
+    """A child that touches 400 MiB reports a peak above 0.39 GiB (resident: the pages are
+    written) and below 0.9 GiB (the interpreter and NumPy add ~50 MiB), while this process
+    holds 1 GiB, which getrusage's ru_maxrss of the child would include; a failing child's
+    error names its exit code and its last stderr line."""
+    held = np.ones(2**30, np.uint8)
+    code = (
+        "import numpy as np; from mixray.eval.bench_process import own_peak_rss_gib; "
+        "a = np.ones(400 * 2**20, np.uint8); print(own_peak_rss_gib())"
+    )
     run = run_child([sys.executable, "-c", code])
-    assert run.error() is None and run.stdout.strip() == str(400 * 2**20)
-    assert 400 / 1024 < run.peak_rss_gib < 2
+    assert run.error() is None
+    assert 400 / 1024 < float(run.stdout) < 0.9
+    del held
     bad = run_child([sys.executable, "-c", "import sys; sys.exit('no such scene')"])
     assert bad.error() == "exit code 1: no such scene"
 

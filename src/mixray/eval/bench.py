@@ -274,6 +274,7 @@ def run_bench(scene_path, settings: BenchSettings | None = None) -> dict:
                 **raw_ray_rates(renderer, rays, settings.repeats),
             )
             del rays
+            dr.flush_malloc_cache()  # give the rays' memory back before the child processes start
         if settings.profile:
             result["profile_s"] = profile_sections(renderer, settings.repeats)
         if settings.peer:

@@ -26,12 +26,11 @@ PERTURBED_PIXELS = 64  # colour values nudged by one 8-bit step in each copy of 
 
 @dataclass
 class ChildRun:
-    """One finished child process: exit code, wall time (s, start to reaped), its own
-    peak resident memory (GiB, the kernel's accounting), and its output streams."""
+    """One finished child process: exit code, wall time (s, start to reaped) and its
+    output streams."""
 
     returncode: int
     wall_s: float
-    peak_rss_gib: float
     stdout: str
     stderr: str
 
@@ -43,29 +42,34 @@ class ChildRun:
         return f"exit code {self.returncode}: {lines[-1] if lines else 'no message'}"
 
 
-def run_child(cmd: list[str], timeout_s: float = 1800.0, cwd: str | None = None) -> ChildRun:
-    """Run ``cmd`` to its end, timed from outside; its peak memory from ``os.wait4`` (the
-    child's own rusage, not the largest of every child this process ever waited for)."""
+def run_child(cmd: list[str], timeout_s: float = 1800.0) -> ChildRun:
+    """Run ``cmd`` to its end (killed after ``timeout_s``), timed from outside."""
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         t0 = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=out, stderr=err, stdin=subprocess.DEVNULL, cwd=cwd)
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, stdin=subprocess.DEVNULL)
         timer = threading.Timer(timeout_s, proc.kill)
         timer.start()
         try:
-            _, status, usage = os.wait4(proc.pid, 0)
+            proc.wait()
         finally:
             timer.cancel()
         wall = time.perf_counter() - t0
-        proc.returncode = os.waitstatus_to_exitcode(status)
         out.seek(0)
         err.seek(0)
-        # ru_maxrss is in KiB on Linux.
-        return ChildRun(proc.returncode, wall, usage.ru_maxrss / 2**20, out.read(), err.read())
+        return ChildRun(proc.returncode, wall, out.read(), err.read())
 
 
-def max_rss_self_gib() -> float:
-    """This process's own peak resident memory so far (GiB)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+def own_peak_rss_gib() -> float:
+    """This process's peak resident memory (GiB): Linux's VmHWM, the high-water mark of
+    its own address space. Not getrusage's ru_maxrss, which on Linux also carries the
+    high-water mark of the process that spawned it (a child of a 4 GiB bench reports
+    4 GiB); elsewhere ru_maxrss (bytes on macOS)."""
+    try:
+        with open("/proc/self/status") as fh:
+            kib = next(int(line.split()[1]) for line in fh if line.startswith("VmHWM:"))
+        return kib / 2**20
+    except (OSError, StopIteration):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**30
 
 
 def unseen_copy(scene_path: str, dest: str, k: int) -> str:
@@ -131,7 +135,6 @@ def command_timings(scene_path: str, runs: int, device: str = "cpu") -> dict:
     return {
         "command_s": statistics.median(r.wall_s for r in ours),
         "command_s_all": [r.wall_s for r in ours],
-        "command_peak_rss_gib": max(r.peak_rss_gib for r in ours),
         "peer_command_s": statistics.median(r.wall_s for r in peers),
         "peer_command_s_all": [r.wall_s for r in peers],
         "command_vs_peer": statistics.median(a.wall_s / b.wall_s for a, b in zip(ours, peers)),

@@ -20,7 +20,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .bench_process import run_child
+from .bench_process import own_peak_rss_gib, run_child
 
 RESOLUTIONS = ((320, 240), (640, 480), (1280, 720), (1920, 1080))
 SPHERE_RADII_M = {"small": 0.03, "large": 0.12}
@@ -101,13 +101,14 @@ def render_record(config: dict) -> dict:
         frame_s_median=statistics.median(times) if times else None,
         frame_s_all=times,
         setup_s=float(sum(renderer.setup_timings.values())),
+        peak_rss_gib=own_peak_rss_gib(),
     )
     return record
 
 
 def child_record(config: dict, timeout_s: float = 1800.0) -> dict:
-    """``render_record`` in a child process, with its peak memory (GiB) and wall time; a
-    child that fails gives a record with its ``error`` instead."""
+    """``render_record`` in a child process (whose record carries its own peak memory) and
+    the child's wall time; a child that fails gives a record with its ``error`` instead."""
     run = run_child([sys.executable, "-m", __name__, json.dumps(config)], timeout_s)
     if run.error():
         w, h = config["width"], config["height"]
@@ -117,10 +118,9 @@ def child_record(config: dict, timeout_s: float = 1800.0) -> dict:
             "pixels": w * h,
             **config.get("sphere", {}),
             "error": run.error(),
-            "peak_rss_gib": run.peak_rss_gib,
         }
     record = json.loads(run.stdout.strip().splitlines()[-1])
-    return {**record, "peak_rss_gib": run.peak_rss_gib, "process_s": run.wall_s}
+    return {**record, "process_s": run.wall_s}
 
 
 def peak_memory_1080p(scene_path: str, device: str = "cpu") -> dict:
