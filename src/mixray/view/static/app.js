@@ -26,6 +26,9 @@ function showError(message) {
 
 function clearError() { $("errors").hidden = true; }
 
+// A refused request is shown in the error box by api(); its rejection needs no second report.
+window.addEventListener("unhandledrejection", (event) => event.preventDefault());
+
 // ---- frames -------------------------------------------------------------------------
 
 function requestFrame(info) {
