@@ -16,7 +16,8 @@ def assert_named(exc: InputError, needs_field: bool = True) -> None:
     """An InputError's message is one line naming the file (and the field or offset)."""
     text = str(exc)
     assert "\n" not in text and "\r" not in text, f"message spans lines: {text!r}"
-    assert exc.file and text.startswith(exc.file), f"message names no file: {text!r}"
+    shown = (exc.file or "").replace("\r", "\\r").replace("\n", "\\n")  # as InputError writes it
+    assert exc.file and text.startswith(shown), f"message names no file: {text!r}"
     if needs_field:
         assert exc.field, f"message names no field: {text!r}"
 
