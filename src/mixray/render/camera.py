@@ -91,10 +91,15 @@ def face_against(n, d):
     return dr.select(dr.dot(n, d) > 0, -n, n)
 
 
+def kernel_vector(values):
+    """A constant 3-vector as kernel parameters (``dr.opaque``), not literals compiled into
+    the kernel: a new camera pose compiles no new kernel."""
+    return mi.Vector3f(*(dr.opaque(mi.Float, float(v)) for v in values))
+
+
 def rotate(mat: np.ndarray, v):
-    """Apply the 3 x 3 part of ``mat`` to Dr.Jit vectors ``v``."""
-    # Python floats: a NumPy scalar times a Dr.Jit array would convert the array to NumPy.
-    r = np.asarray(mat, dtype=np.float64)[:3, :3].tolist()
+    """Apply the 3 x 3 part of ``mat`` to Dr.Jit vectors ``v`` (its entries kernel parameters)."""
+    r = [[dr.opaque(mi.Float, float(x)) for x in row] for row in np.asarray(mat, dtype=np.float64)[:3, :3]]
     return mi.Vector3f(
         r[0][0] * v.x + r[0][1] * v.y + r[0][2] * v.z,
         r[1][0] * v.x + r[1][1] * v.y + r[1][2] * v.z,
@@ -104,7 +109,7 @@ def rotate(mat: np.ndarray, v):
 
 def transform_point(mat: np.ndarray, p):
     """Apply the 4 x 4 rigid transform ``mat`` to Dr.Jit points ``p``."""
-    return mi.Point3f(rotate(mat, p) + mi.Vector3f(*(float(v) for v in mat[:3, 3])))
+    return mi.Point3f(rotate(mat, p) + kernel_vector(mat[:3, 3]))
 
 
 def camera_rays(intr: Intrinsics, cam_to_world: np.ndarray, px, py):
@@ -112,7 +117,7 @@ def camera_rays(intr: Intrinsics, cam_to_world: np.ndarray, px, py):
     (origin, unit direction, the direction's camera-frame z); a distance t along the ray
     is the z-depth ``t * dir_cam_z``."""
     d_cam = dr.normalize(mi.Vector3f((px - intr.cx) / intr.fx, (py - intr.cy) / intr.fy, 1.0))
-    origin = mi.Point3f(*(float(v) for v in cam_to_world[:3, 3]))
+    origin = mi.Point3f(kernel_vector(cam_to_world[:3, 3]))
     return origin, rotate(cam_to_world, d_cam), d_cam.z
 
 

@@ -20,6 +20,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..camera import kernel_vector
 from ..environment import sun_texels
 from ..fourier import band_limit, cosine_power, spectral_band
 from ..spectrum import environment_power, power_band
@@ -182,7 +183,7 @@ def pixel_bands(
     (``filtered_direct_light``); ``env_band``: the whole map's Be (the glossy lobe's)."""
     pos = inputs.position
     kappa = curvature(grid, pos, inputs.normal, inputs.M >= 0.5)
-    d_cam = dr.norm(pos - mi.Vector3f(*map(float, camera_pos)))
+    d_cam = dr.norm(pos - kernel_vector(camera_pos))
     slopes = occluder_slopes(
         grid, {d: slope_buffer(d, getattr(inputs, d)) for d in {v[1] for v in BUFFER_BANDS.values()}}
     )

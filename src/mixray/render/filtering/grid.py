@@ -17,14 +17,16 @@ class PixelGrid:
 
     def __init__(self, height: int, width: int):
         self.height, self.width = height, width
+        # The sizes as kernel parameters, not literals: a new window size compiles no new kernel.
+        self.h, self.w = dr.opaque(mi.Int32, height), dr.opaque(mi.Int32, width)
         index = dr.arange(mi.Int32, height * width)
-        self.coords = (index % width, index // width)  # (column, row)
+        self.coords = (index % self.w, index // self.w)  # (column, row)
         self.index = index
 
     def neighbour(self, k: int, axis: int, clamp: bool = False):
         """(flat index of the pixel k steps along ``axis`` (0: along a row, 1: along a
         column), whether it lies inside the image); ``clamp`` moves outside ones to the edge."""
-        extent, step = (self.width, 1) if axis == 0 else (self.height, self.width)
+        extent, step = (self.w, 1) if axis == 0 else (self.h, self.w)
         c = self.coords[axis] + k
         inside = (c >= 0) & (c < extent)
         if clamp:
@@ -53,14 +55,14 @@ class PixelGrid:
         col, row = coarse.coords
         sources = [
             mi.UInt32(
-                dr.minimum(row * stride + dy, self.height - 1) * self.width
-                + dr.minimum(col * stride + dx, self.width - 1)
+                dr.minimum(row * stride + dy, self.h - 1) * self.w
+                + dr.minimum(col * stride + dx, self.w - 1)
             )
             for dy in range(stride)
             for dx in range(stride)
         ]
         col, row = self.coords
-        return coarse, sources, mi.UInt32((row // stride) * coarse.width + col // stride)
+        return coarse, sources, mi.UInt32((row // stride) * coarse.w + col // stride)
 
     def box(self, arrays: list, size: int) -> list:
         """Means over size x size pixels of each array (odd size; edges repeat the border, as
@@ -110,6 +112,9 @@ class PassBlocks:
         self.grid, self.axis, self.size = grid, axis, size
         self.extent, self.stride = (grid.width, 1) if axis == 0 else (grid.height, grid.width)
         self.per_line = -(-self.extent // size)
+        # Kernel parameters (see PixelGrid): the Python ints above size the arrays.
+        self.extent_v, self.stride_v = (grid.w, 1) if axis == 0 else (grid.h, grid.w)
+        self.per_line_v = dr.opaque(mi.Int32, self.per_line)
         count = (grid.height if axis == 0 else grid.width) * self.per_line
         # Which blocks hold a centre: per pixel, its block (``block_of``).
         block, _ = self.block_of(grid.index)
@@ -129,34 +134,34 @@ class PassBlocks:
             self.slot = dr.zeros(mi.UInt32, count)
             dr.scatter(self.slot, dr.arange(mi.UInt32, dr.width(self.lanes)), mi.UInt32(self.lanes))
         if axis == 0:
-            line, b = self.lanes // self.per_line, self.lanes % self.per_line
-            self.line_start = line * grid.width
+            line, b = self.lanes // self.per_line_v, self.lanes % self.per_line_v
+            self.line_start = line * grid.w
         else:
-            b, line = self.lanes // grid.width, self.lanes % grid.width
+            b, line = self.lanes // grid.w, self.lanes % grid.w
             self.line_start = line
         self.first = b * size  # the lane's first pixel's coordinate along the axis
         dr.eval(self.slot, self.line_start, self.first)
 
     def block_of(self, index):
         """(block, position in it) of the pixels ``index`` (mi.Int32, flat)."""
-        col, row = index % self.grid.width, index // self.grid.width
+        col, row = index % self.grid.w, index // self.grid.w
         if self.axis == 0:
-            return row * self.per_line + col // self.size, col % self.size
-        return (row // self.size) * self.grid.width + col, row % self.size
+            return row * self.per_line_v + col // self.size, col % self.size
+        return (row // self.size) * self.grid.w + col, row % self.size
 
     def pixel(self, p: int):
         """(flat index of each lane's pixel p, mi.UInt32, the block's last where it runs past
         the image's edge; whether it exists)."""
         c = self.first + p
-        exists = c < self.extent
-        return mi.UInt32(self.line_start + dr.minimum(c, self.extent - 1) * self.stride), exists
+        exists = c < self.extent_v
+        return mi.UInt32(self.line_start + dr.minimum(c, self.extent_v - 1) * self.stride_v), exists
 
     def neighbour(self, w):
         """(flat index of the pixel w along the axis from each lane's first pixel, its own
         first pixel where that lies outside the image; whether it lies inside)."""
         c = self.first + w
-        inside = (c >= 0) & (c < self.extent)
-        return mi.UInt32(self.line_start + dr.select(inside, c, self.first) * self.stride), inside
+        inside = (c >= 0) & (c < self.extent_v)
+        return mi.UInt32(self.line_start + dr.select(inside, c, self.first) * self.stride_v), inside
 
     def place(self, results: list) -> list:
         """Full-size arrays from per-lane results, each a list of ``size`` arrays (one value
@@ -186,10 +191,12 @@ class Window:
     def __init__(self, grid: PixelGrid, row0: int, col0: int, height: int, width: int):
         self.grid = PixelGrid(height, width)
         col, row = self.grid.coords
-        self.index = mi.UInt32((row0 + row) * grid.width + col0 + col)  # each window pixel's in the image
+        row0, col0 = dr.opaque(mi.Int32, row0), dr.opaque(mi.Int32, col0)  # kernel parameters
+        self.index = mi.UInt32((row0 + row) * grid.w + col0 + col)  # each window pixel's in the image
         col, row = grid.coords[0] - col0, grid.coords[1] - row0
-        self.inside = (row >= 0) & (row < height) & (col >= 0) & (col < width)
-        self.back = mi.UInt32(dr.select(self.inside, row * width + col, 0))
+        h, w = self.grid.h, self.grid.w
+        self.inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+        self.back = mi.UInt32(dr.select(self.inside, row * w + col, 0))
 
     @classmethod
     def around(cls, grid: PixelGrid, mask, margin: int = 0) -> Window | None:

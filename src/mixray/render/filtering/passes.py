@@ -53,14 +53,14 @@ def fill_from_neighbours(
     surface (``surface`` as the passes read it: depth within the depth tolerance, normal
     within the normal angle); and whether any did."""
     side = 2 * radius + 1
-    row, col = mi.Int32(lanes // grid.width), mi.Int32(lanes % grid.width)
+    row, col = mi.Int32(lanes // grid.w), mi.Int32(lanes % grid.w)
     key_i, nrm_i = centre_surface(surface, holds, lanes)
     tolerance = settings.depth_tolerance * key_i
 
     def body(k, count, *sums):
         r, c = row + k // side - radius, col + k % side - radius
-        inside = (r >= 0) & (r < grid.height) & (c >= 0) & (c < grid.width)
-        j = mi.UInt32(dr.select(inside, r * grid.width + c, 0))
+        inside = (r >= 0) & (r < grid.h) & (c >= 0) & (c < grid.w)
+        j = mi.UInt32(dr.select(inside, r * grid.w + c, 0))
         on_surface, _, _ = same_surface(
             *unpack_surface(dr.gather(mi.UInt32, surface, j)), key_i, nrm_i, tolerance, settings.normal_cos
         )

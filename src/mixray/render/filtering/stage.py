@@ -29,6 +29,7 @@ import numpy as np
 
 from ...timing import section
 from ..buffers import Buffers
+from ..camera import kernel_vector
 from ..fourier import brho_phong
 from .accumulation import narrow_sigmas
 from .bands import DirectBand, by_nearest_exponent, normal_bands, pixel_bands
@@ -144,7 +145,7 @@ class AxisAlignedFilter:
         (rad / m) and normal bands ``angular`` (rad^-1): (filtered mi.Vector3f per AOV_BUFFERS
         buffer and the composite's "M", sigma in pixels per buffer)."""
         s = self.settings
-        cam = mi.Vector3f(*map(float, self.camera_pos))
+        cam = kernel_vector(self.camera_pos)
         metres_per_px = dr.norm(inputs.position - cam) / (0.5 * (self.intr.fx + self.intr.fy))
         cap = s.max_radius_px / s.radius_in_sigmas
         sig_px = per_array(
@@ -246,7 +247,7 @@ class AxisAlignedFilter:
         samples filled, whether each pixel holds samples or was filled)."""
         s = self.settings
         grid, names, holds, centres = plan.grid, plan.names, plan.holds, plan.centres
-        cam = mi.Vector3f(*map(float, self.camera_pos))
+        cam = kernel_vector(self.camera_pos)
         # Each pixel's depth along its ray (m) and normal, packed in one word: 0 where it is
         # neither a centre nor holds a sample of this kind, doubled at a centre that holds
         # none (``passes.centre_surface``); either fails the neighbours' depth test.
