@@ -43,12 +43,13 @@ class _Asset:
 
         self.path, self.folder = path, os.path.dirname(os.path.abspath(path))
         _check_size(path, "")
+        container = "glb header / chunks" if path.lower().endswith(".glb") else "JSON"
         try:
             self.doc = pygltflib.GLTF2().load(path)
         except Exception as exc:
-            raise InputError(path, None, f"cannot parse glTF: {exc}".splitlines()[0]) from exc
+            raise InputError(path, container, f"cannot parse glTF: {exc}".splitlines()[0]) from exc
         if self.doc is None:
-            raise InputError(path, None, "cannot parse glTF: not a glTF document")
+            raise InputError(path, container, "cannot parse glTF: not a glTF document")
         self._buffers: dict[int, bytes] = {}
 
     def error(self, fld: str, message: str) -> InputError:

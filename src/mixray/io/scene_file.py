@@ -77,6 +77,10 @@ SCHEMA = {
 }
 
 
+MAX_SAMPLES = 4096  # [render] aa x secondary a pixel: a reference render; a tile of 4 rows stays in memory
+MAX_MARCH_STEPS = 256  # [render] ss_steps: growth 1.01^256 covers 13x the start distance
+
+
 @dataclass
 class Sequence:
     """The frames a scene file selects from an RGB-D capture layout (see ``[sequence]``)."""
@@ -132,7 +136,7 @@ class _Fields:
     def has(self, key):
         return key in self.table
 
-    def number(self, key, default=None, positive=False, integer=False, minimum=None):
+    def number(self, key, default=None, positive=False, integer=False, minimum=None, maximum=None):
         if key not in self.table:
             if default is None:
                 raise self.error(key, "missing")
@@ -146,6 +150,8 @@ class _Fields:
             raise self.error(key, f"must be positive, got {v!r}")
         if minimum is not None and v < minimum:
             raise self.error(key, f"must be >= {minimum}, got {v!r}")
+        if maximum is not None and v > maximum:
+            raise self.error(key, f"must be <= {maximum}, got {v!r}")
         return int(v) if integer else float(v)
 
     def vector(self, key, length, default=None):
@@ -436,15 +442,17 @@ def load_scene(path: str | os.PathLike) -> Scene:
         capture = _capture(_Fields(path, "capture", doc["capture"], "capture"), base, max_pixels)
     environment, objects = _environment_and_objects(path, doc, base)
     trace = TraceSettings(
-        aa=r.number("aa", 4, integer=True, minimum=1),
-        secondary=r.number("secondary", 4, integer=True, minimum=1),
-        seed=r.number("seed", 0, integer=True, minimum=0),
+        aa=r.number("aa", 4, integer=True, minimum=1, maximum=MAX_SAMPLES),
+        secondary=r.number("secondary", 4, integer=True, minimum=1, maximum=MAX_SAMPLES),
+        seed=r.number("seed", 0, integer=True, minimum=0, maximum=2**63 - 1),
     )
+    if trace.aa * trace.secondary > MAX_SAMPLES:
+        raise r.error("secondary", f"aa x secondary must be <= {MAX_SAMPLES} samples a pixel, got {trace.aa * trace.secondary}")
     d = MarchSettings()
     march = MarchSettings(
         t_start_m=r.number("ss_start", d.t_start_m, positive=True),
         growth=r.number("ss_growth", d.growth, positive=True),
-        steps=r.number("ss_steps", d.steps, integer=True, minimum=1),
+        steps=r.number("ss_steps", d.steps, integer=True, minimum=1, maximum=MAX_MARCH_STEPS),
         thickness_m=r.number("ss_thickness", d.thickness_m, positive=True),
     )
     if march.growth <= 1:

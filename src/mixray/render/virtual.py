@@ -123,6 +123,10 @@ def mesh_parts(path: str, to_world: np.ndarray, fld: str = "object.mesh") -> tup
 
         assets = read_obj_mtl(path)
     else:
+        if ext == ".ply":  # Mitsuba's reader corrupts memory on a face index past the vertices
+            from ..io.ply import check_ply
+
+            check_ply(path, fld)
         to_world_mi = mi.ScalarTransform4f(np.asarray(to_world, float).tolist())
         return [Part({"type": _MITSUBA_LOADERS[ext], "filename": path, "to_world": to_world_mi})], False
     if not assets:
