@@ -370,6 +370,18 @@ def _keyframes(f: _Fields, base: Placement) -> tuple:
     return tuple(sorted(keys.items()))
 
 
+def parse_material(table: dict, file: str, prefix: str, base: str) -> Material:
+    """A material table (``[object.material]``'s keys) checked as the scene file's, errors
+    naming ``file`` and ``prefix``; relative paths resolve against ``base``."""
+    return _material(_Fields(file, prefix, table, "material"), base)
+
+
+def parse_object(table: dict, file: str, index: int, base: str) -> VirtualObject:
+    """An ``[[object]]`` table at position ``index`` built as loading the scene file builds
+    it (its mesh loaded), errors naming ``file`` and ``object[index]``."""
+    return _object(_Fields(file, f"object[{index}]", table, "object"), base)
+
+
 def _primitive_override(f: _Fields, base: str, parts: list) -> None:
     """``[[object.primitive]]``: the material of one part, chosen by ``index`` or ``name``."""
     if f.has("index") == f.has("name"):
@@ -415,7 +427,7 @@ def _environment_and_objects(path: str, doc: dict, base: str) -> tuple[Environme
     objects_doc = doc.get("object", [])
     if not isinstance(objects_doc, list):
         raise InputError(path, "object", "use [[object]] tables")
-    return environment, [_object(_Fields(path, f"object[{i}]", o, "object"), base) for i, o in enumerate(objects_doc)]
+    return environment, [parse_object(o, path, i, base) for i, o in enumerate(objects_doc)]
 
 
 def load_scene_parts(path: str | os.PathLike) -> tuple[Environment, list[VirtualObject]]:

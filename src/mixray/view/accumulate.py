@@ -2,12 +2,9 @@
 filtered with a width that narrows as the samples add up, so the image keeps improving and
 converges to the tracer's own answer without blur.
 
-The rule: after ``n`` frames the filter's Gaussian is sigma_n = sigma_1 n^(-1/6) (its width
-factor c in sigma = c / Omega scaled so). For a kernel smoother in two image dimensions the
-squared bias grows as sigma^4 and the variance falls as 1 / (n sigma^2); their sum is least
-at sigma proportional to n^(-1/6) (the kernel-regression rate, d = 2). Taking the band's
-sigma_1 as the balanced width of one frame, both the blur and the noise then fall with n
-and sigma_n -> 0: at convergence nothing is blurred.
+The rule is the filter stage's (``render.filtering.accumulation``): after ``n`` frames the
+filter's Gaussian is sigma_n = sigma_1 n^(-1/6) (its width factor c in sigma = c / Omega
+scaled so), so at convergence nothing is blurred.
 """
 
 from __future__ import annotations
@@ -19,15 +16,18 @@ import numpy as np
 
 from ..render.buffers import SPECS, Buffers
 from ..render.composite import composite
+from ..render.filtering.accumulation import narrowed_sigma
 
 _VIRTUAL_ONLY = {"E_sun_v", "L_glossy_expected", "k_V", "phong_exponent", "position_v", "normal_v"}
 
 
 def accumulated_width_factor(width_factor: float, n_frames: int) -> float:
-    """The filter's width factor c (sigma = c / Omega) after ``n_frames`` frames of equal samples."""
+    """The filter's width factor c (sigma = c / Omega) after ``n_frames`` frames of equal
+    samples: the filter stage's rule (``filtering.accumulation.narrowed_sigma``) at n_frames
+    times the samples the width was set at."""
     if n_frames < 1:
         raise ValueError(f"n_frames must be >= 1, got {n_frames}")
-    return float(width_factor) * n_frames ** (-1.0 / 6.0)
+    return float(narrowed_sigma(float(width_factor), float(n_frames), 1.0))
 
 
 def _weight_kind(name: str) -> str | None:

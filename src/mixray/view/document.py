@@ -21,7 +21,7 @@ import tomlkit
 
 from ..errors import InputError
 from ..io.atomic import write_text
-from ..io.scene_file import _Fields, _material, _object
+from ..io.scene_file import parse_material, parse_object
 from ..render.environment import euler_xyz_matrix, up_yaw_matrix
 from ..render.virtual import MESH_FORMATS, Placement, VirtualObject
 
@@ -124,13 +124,13 @@ class SceneDocument:
         if not isinstance(body, dict):
             raise InputError(where, "material", "expected an object")
         table = copy.deepcopy(body)
-        _material(_Fields(where, "material", table, "material"), self.base)
+        parse_material(table, where, "material", self.base)
         return table
 
     def parse_table(self, table: dict, index: int) -> VirtualObject:
         """The object of an [[object]] table at position ``index``, as loading a saved scene
         builds it (Mitsuba shapes loaded: call on the render thread)."""
-        return _object(_Fields(self.path, f"object[{index}]", table, "object"), self.base)
+        return parse_object(table, self.path, index, self.base)
 
     def resolve_mesh(self, mesh: str, uploads: str) -> tuple[str, str | None]:
         """(path for the table, upload name) of a requested mesh: a file under the scene's folder
