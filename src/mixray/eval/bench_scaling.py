@@ -92,9 +92,9 @@ def render_record(config: dict) -> dict:
         record["triangles"] = record.get("triangles") or sum(
             s.face_count() for s in renderer.virtual.scene.shapes() if s.is_mesh()
         )
-        frames = []
-        times, _ = warm_times(lambda: frames.append(renderer.render(seed=len(frames))), config["repeats"])
-    frame = frames[-1]
+        seeds = iter(range(10**6))
+        # Frames are not kept: the peak memory is of the frame being rendered and the one before.
+        times, frame = warm_times(lambda: renderer.render(seed=next(seeds)), config["repeats"])
     record.update(
         footprint=float(np.mean(1 - frame.buffers.M)),  # the fraction of pixels the object covers
         culled_fraction=float(frame.culled.mean()) if frame.culled is not None else 0.0,
