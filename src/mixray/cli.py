@@ -341,13 +341,14 @@ def eval_seq(
     data: Path = typer.Option(
         Path("examples/eval_seq"), "--data", help="Folder of the eval-seq cache (examples/eval_seq in the repository)."
     ),
+    plots: Path | None = typer.Option(None, help="Folder for eval_seq_curves.png and eval_seq_jump.png."),
 ):
     """Flicker and accuracy of sequences: per-frame filtering, temporal reuse and OIDN against a
     converged mixray sequence and path-traced truth (synthetic sequence; fr1_360).
 
     The cache lives in the repository's examples/eval_seq (python scripts/build_eval_seq.py).
 
-    Example: mixray eval-seq --json out/eval_seq.json --video out/eval_seq.mp4
+    Example: mixray eval-seq --json docs/eval_seq.json --video out/eval_seq.mp4 --plots docs
     """
     from . import backend
     from .errors import InputError
@@ -355,7 +356,9 @@ def eval_seq(
 
     backend.use("cpu")
     try:
-        result = evaluate(str(data), str(video) if video and str(video) else None, progress=typer.echo)
+        result = evaluate(
+            str(data), str(video) if video and str(video) else None, typer.echo, str(plots) if plots else None
+        )
     except InputError as exc:
         _fail(str(exc))
     write_json(str(json_path), result)

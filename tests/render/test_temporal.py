@@ -4,6 +4,8 @@ blend's sample count, the gradient reset, the glossy term, and the rule itself."
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -167,14 +169,44 @@ def test_the_glossy_term_and_moved_objects_keep_no_history():
             np.testing.assert_allclose(spp["E_dir_v"][12:18, 12:18], expect, rtol=1e-5)
 
 
+def test_a_moved_object_resets_the_real_pixels_it_changes_and_no_others():
+    """When an object moves, the real pixels where E_rv != E_r (its shadow and bounce light,
+    widened by 2 pixels) in this frame or the last start afresh; real pixels it does not
+    change (E_rv == E_r: the pair shares its rays) keep their history."""
+    rng = np.random.default_rng(6)
+    acc = TemporalAccumulator(TemporalSettings(gradient_keep=1e9, gradient_reset=2e9))
+    shadow = np.zeros((H, W), bool)
+    shadow[5:10, 5:10] = True
+    ids = np.zeros((H, W), np.uint32)
+    ids[20:25, 30:35] = 1
+    moved = np.eye(4)
+    moved[0, 3] = 0.1
+    for placements in ([np.eye(4)], [np.eye(4)], [moved]):
+        b, view = wall_frame(0.0, rng, object_id=ids)
+        b = replace(b, E_dir_rv=np.where(shadow[..., None], 0.5 * b.E_dir_rv, b.E_dir_r))
+        _, spp = acc(b, view, 16, placements)
+    np.testing.assert_allclose(spp["E_dir_r"][shadow], 16)
+    np.testing.assert_allclose(spp["E_dir_r"][3:12, 3:12][~shadow[3:12, 3:12]], 16)  # the 2-pixel margin
+    far = np.zeros((H, W), bool)
+    far[:, 15:28] = True
+    np.testing.assert_allclose(spp["E_dir_r"][far], 48, rtol=1e-5)
+
+
 def test_the_filter_narrows_as_sample_count_grows_and_never_blurs_a_converged_answer():
-    """sigma(N) = sigma_band min(1, (16 / N)^(1/6)): unchanged up to 16 spp, halved at
-    16 x 64 (64^(1/6) = 2), monotone, and below 1e-3 of the band's by 1e20 samples."""
-    sigma = np.full(5, 3.0)
-    spp = np.array([1.0, 16.0, 16 * 64.0, 1e6, 1e20])
+    """sigma(N) = sigma_band min(1, (16 / N)^(1/4)): unchanged up to 16 spp, halved at
+    16 x 16 (16^(1/4) = 2), monotone, below 1e-4 of the band's by 1e20 samples; the same on
+    Dr.Jit arrays."""
+    import drjit as dr
+    import mitsuba as mi
+
+    sigma = np.full(6, 3.0)
+    spp = np.array([1.0, 16.0, 256.0, 4096.0, 1e6, 1e20])
     out = narrowed_sigma(sigma, spp)
-    np.testing.assert_allclose(out[:3], [3.0, 3.0, 1.5])
-    assert np.all(np.diff(out) <= 0) and out[-1] < 3e-3
+    np.testing.assert_allclose(out[:4], [3.0, 3.0, 1.5, 0.75])
+    assert np.all(np.diff(out) <= 0) and out[-1] < 3e-4
+    device = narrowed_sigma(mi.Float(sigma), mi.Float(spp))
+    np.testing.assert_allclose(np.asarray(device), out, rtol=1e-5)
+    assert dr.width(device) == 6
 
 
 @pytest.fixture(scope="module")

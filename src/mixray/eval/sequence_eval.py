@@ -18,8 +18,9 @@ Methods, each at the scene's 16 spp a frame, frame n with seed ``SEED + n``: ``s
 the reference, ``rmse_truth`` against the truth, ``temporal_error`` = RMSE over the pixels
 seen in both of (frame_t - reproject(frame_t-1)) minus the same for the reference, means
 over frames; the synthetic temporal record adds ``worst_frame_ratio`` (max over frames of
-its RMSE over spatial's) and ``recovery_frames`` (frames after the jump until its RMSE is
-within 10 % of its mean over the ``STEADY_FRAMES`` frames before the jump). Reprojection:
+its RMSE over spatial's) and ``recovery_frames`` (frames after the jump until that ratio
+is within 10 % of its mean over the ``STEADY_FRAMES`` frames before the jump: the ratio, not
+the RMSE, since the frames after the jump show the object elsewhere). Reprojection:
 ``temporal.warp`` on the spatial run's surfaces (position, normal, object id).
 """
 
@@ -307,11 +308,13 @@ def records(run: dict, reference: tuple[list, list], truth: tuple[list, list] | 
     return out
 
 
-def recovery_frames(per_frame_rmse: list, jump: int = JUMP, steady_frames: int = STEADY_FRAMES) -> int | None:
-    """Frames after the jump (frame ``jump`` = 0) until the RMSE is within 10 % of its mean
-    over the ``steady_frames`` frames before it; None if it never is."""
-    steady = float(np.mean(per_frame_rmse[jump - steady_frames : jump]))
-    for k, e in enumerate(per_frame_rmse[jump:]):
+def recovery_frames(ratios: list, jump: int = JUMP, steady_frames: int = STEADY_FRAMES) -> int | None:
+    """Frames after the jump (frame ``jump`` = 0) until the per-frame error ``ratios`` (a
+    method's RMSE over spatial filtering's on the same frame, so that what the frames show
+    cancels) are back within 10 % of their mean over the ``steady_frames`` frames before it;
+    None if never."""
+    steady = float(np.mean(ratios[jump - steady_frames : jump]))
+    for k, e in enumerate(ratios[jump:]):
         if e <= 1.1 * steady:
             return k
     return None
@@ -350,9 +353,10 @@ def evaluate_synthetic(folder: str, progress=None) -> tuple[dict, dict]:
     reference = tuple([read_rgb(p, f"reference_{h}") for p in cached] for h in "ab")
     truth = tuple([read_rgb(p, f"truth_{h}") for p in cached] for h in "ab")
     rec = records(run, reference, truth)
-    t, s = rec["temporal"]["per_frame"]["rmse"], rec["spatial"]["per_frame"]["rmse"]
-    rec["temporal"]["worst_frame_ratio"] = float(max(a / b for a, b in zip(t, s)))
-    rec["temporal"]["recovery_frames"] = recovery_frames(t)
+    ratios = [a / b for a, b in zip(rec["temporal"]["per_frame"]["rmse"], rec["spatial"]["per_frame"]["rmse"])]
+    rec["temporal"]["worst_frame_ratio"] = float(max(ratios))
+    rec["temporal"]["recovery_frames"] = recovery_frames(ratios)
+    rec["temporal"]["per_frame"]["ratio_to_spatial"] = ratios
     run["reference"] = [(a + b) / 2 for a, b in zip(*reference)]
     return rec, run
 
@@ -388,9 +392,43 @@ def side_by_side(run: dict) -> list[np.ndarray]:
     ]
 
 
-def evaluate(folder: str, video: str | None = None, progress=None) -> dict:
+def plot(synthetic: dict, run: dict, folder: str) -> list[str]:
+    """eval_seq_curves.png (per-frame RMSE and temporal error of each method) and
+    eval_seq_jump.png (frames JUMP - 1 .. JUMP + 2, spatial / temporal / reference rows) in
+    ``folder``; returns their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..io.images import linear_to_srgb
+
+    os.makedirs(folder, exist_ok=True)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
+    for m in METHODS:
+        series = synthetic[m]["per_frame"]
+        axes[0].plot(series["rmse"], label=m)
+        axes[1].plot(range(1, FRAMES), series["temporal_error"], label=m)
+    for ax, title in zip(axes, ("RMSE vs converged reference", "temporal error (frame t vs t-1)")):
+        ax.axvline(JUMP, color="grey", lw=0.8, ls="--")
+        ax.set_xlabel("frame")
+        ax.set_title(title)
+    axes[0].legend()
+    fig.tight_layout()
+    curves = os.path.join(folder, "eval_seq_curves.png")
+    fig.savefig(curves, dpi=110)
+    plt.close(fig)
+    rows = [run["images"]["spatial"], run["images"]["temporal"], run["reference"]]
+    frames = range(JUMP - 1, JUMP + 3)
+    grid = np.concatenate([np.concatenate([r[t] for t in frames], axis=1) for r in rows], axis=0)
+    jump = os.path.join(folder, "eval_seq_jump.png")
+    plt.imsave(jump, np.clip(linear_to_srgb(np.clip(grid, 0, 1)), 0, 1))
+    return [curves, jump]
+
+
+def evaluate(folder: str, video: str | None = None, progress=None, plots: str | None = None) -> dict:
     """The eval-seq results (docs/method/temporal.md); ``video``: where to write the
-    synthetic sequence's side-by-side mp4."""
+    synthetic sequence's side-by-side mp4, ``plots``: the folder for ``plot``'s figures."""
     check_data(folder)
     synthetic, run = evaluate_synthetic(folder, progress)
     fr1 = evaluate_fr1(folder, progress)
@@ -398,6 +436,8 @@ def evaluate(folder: str, video: str | None = None, progress=None) -> dict:
         from ..sequence.batch import write_video
 
         write_video(side_by_side(run), video, fps=8.0)
+    if plots:
+        plot(synthetic, run, plots)
     frame_s = float(statistics.median(run["frame_s"]))
     stage_s = float(statistics.median(run["stage_s"]))
     return {

@@ -98,6 +98,16 @@ def pixel_centre_points(position_world: np.ndarray, view: View) -> tuple[np.ndar
     return z, (world + pose[:3, 3].astype(np.float32)).astype(np.float32)
 
 
+def _object_influence(buffers, reach_px: int = 2) -> np.ndarray:
+    """The real pixels some of whose rays met a virtual object (E_rv != E_r: the pair shares
+    its rays, so they are equal elsewhere), widened by ``reach_px`` for penumbra pixels whose
+    few rays missed it."""
+    import cv2
+
+    hit = np.any((buffers.E_dir_rv != buffers.E_dir_r) | (buffers.E_ind_rv != buffers.E_ind_r), axis=-1)
+    return cv2.dilate(hit.astype(np.uint8), np.ones((2 * reach_px + 1,) * 2, np.uint8)) > 0
+
+
 def _weighted_sum(x: np.ndarray, cols: list, weights) -> np.ndarray:
     """sum_k weights[k] x[..., cols[k]] (per component, as camera_points)."""
     return sum(x[..., c] * np.float32(wt) for c, wt in zip(cols, weights))
@@ -161,6 +171,7 @@ class _KindHistory:
     values: np.ndarray  # H x W x 3k, the kind's accumulated buffers side by side
     length: np.ndarray  # H x W, history length in frames
     q: np.ndarray  # H x W, sum_i w_i^2 / n_i: 1 / effective samples per pixel
+    influence: np.ndarray  # H x W bool, the pixels the virtual objects changed (``_object_influence``)
 
 
 class TemporalAccumulator:
@@ -196,7 +207,8 @@ class TemporalAccumulator:
             samples = np.where(holds, (m if kind == "real" else 1 - m) * spp_frame, 0.0).astype(np.float32)
             geometry, lookup, points = self._geometry(buffers, view, kind, holds, moved)
             current = np.concatenate([getattr(buffers, k) for k in names], axis=-1).astype(np.float32)
-            state = self._blend(kind, names, current, samples, (geometry, lookup), points)
+            influence = _object_influence(buffers) if kind == "real" else np.zeros(holds.shape, bool)
+            state = self._blend(kind, names, current, samples, (geometry, lookup, points), influence, bool(moved))
             self.kinds[kind] = state
             # One array per kind: its buffers share a kernel in the filter where they shared one before.
             kind_spp = np.where(holds, 1.0 / np.maximum(state.q, 1e-12), float(spp_frame)).astype(np.float32)
@@ -207,8 +219,8 @@ class TemporalAccumulator:
         return replace(buffers, **out), spp
 
     def _geometry(self, buffers, view: View, kind: str, holds: np.ndarray, moved: list):
-        """(Geometry in ``view``, the same with the pixels of moved objects keyed to match
-        nothing, world points) of the kind's surface in this frame."""
+        """(Geometry in ``view``, the same with the pixels of the objects ``moved`` (their ids)
+        keyed to match nothing, world points) of the kind's surface in this frame."""
         suffix = "r" if kind == "real" else "v"
         ids = np.zeros(holds.shape, np.int32) if kind == "real" else buffers.object_id.astype(np.int32)
         key = np.where(holds, ids, _NO_KEY).astype(np.int32)
@@ -217,10 +229,12 @@ class TemporalAccumulator:
         lookup = replace(geometry, key=np.where(np.isin(ids, moved) & holds, _MOVED_KEY, key).astype(np.int32))
         return geometry, lookup, points
 
-    def _blend(self, kind, names, current, samples, geometries: tuple, points) -> _KindHistory:
+    def _blend(self, kind, names, current, samples, geometries: tuple, influence, moved: bool) -> _KindHistory:
         """The kind's history after this frame; ``geometries``: (the frame's surface, the same
-        keyed for the look-up), ``points``: its pixel centres' world points (m)."""
-        geometry, lookup = geometries
+        where the objects were in the previous frame, its world points (m)); ``influence``:
+        the pixels the objects change this frame; ``moved``: whether an object moved (then
+        the pixels it changed in either frame start afresh: its shadow and bounce light)."""
+        geometry, lookup, points = geometries
         s = self.settings
         holds = samples > 0
         prev = self.kinds.get(kind)
@@ -229,10 +243,13 @@ class TemporalAccumulator:
             hist, valid = np.zeros_like(current), np.zeros((h, w), bool)
             length, q = np.zeros((h, w), np.float32), np.zeros((h, w), np.float32)
         else:
-            stacked = np.concatenate([prev.values, prev.length[..., None], prev.q[..., None]], axis=-1)
+            extra = [prev.length, prev.q, prev.influence.astype(np.float32)]
+            stacked = np.concatenate([prev.values, *(x[..., None] for x in extra)], axis=-1)
             warped, valid = warp(prev.geometry, self.view, stacked, points, lookup, s)
-            hist, length, q = warped[..., :-2], warped[..., -2], warped[..., -1]
+            hist, length, q = warped[..., :-3], warped[..., -3], warped[..., -2]
             valid &= holds & (length > 0)
+            if moved:
+                valid &= ~(influence | (warped[..., -1] > 0))
         drop = self._gradient(kind, names, current, hist, valid, length)
         length = np.where(valid, 1.0 + (1.0 - drop) * length, 1.0)
         alpha = np.maximum(1.0 / length, 1.0 / s.max_history)
@@ -240,7 +257,9 @@ class TemporalAccumulator:
         q = np.square(1 - alpha) * q + np.square(alpha) / np.maximum(samples, 1e-6)
         length = np.minimum(np.where(holds, length, 0.0), s.max_history)
         values = np.where(holds[..., None], values, current)
-        return _KindHistory(geometry, values.astype(np.float32), length.astype(np.float32), q.astype(np.float32))
+        return _KindHistory(
+            geometry, values.astype(np.float32), length.astype(np.float32), q.astype(np.float32), influence
+        )
 
     def _gradient(self, kind, names, current, hist, valid, length) -> np.ndarray:
         """Per pixel, the share of the history the gradient test drops (0 keep .. 1 reset)."""

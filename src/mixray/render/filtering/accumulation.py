@@ -1,17 +1,19 @@
 """How the filter narrows as samples accumulate (a sequence's temporal history, a still
 scene's progressive accumulation in the viewer).
 
-The filter's width sigma comes from the Fourier band (``bands``, sigma = c / Omega), set at
-the sample count of one frame (``FilterSettings.calibrated_spp``, 16). With N effective
-samples per pixel the noise left after a Gaussian of width sigma falls as 1 / (N sigma^2)
-(2-D) while its bias on a smooth signal grows as sigma^2 (squared: sigma^4), so the width
-that minimises their sum scales as N^(-1/6), the asymptotically optimal rate of 2-D kernel
-smoothing. The rule:
+The filter's width sigma comes from the Fourier band (``bands``, sigma = c / Omega) at the
+sample count of one frame (``FilterSettings.calibrated_spp``, 16). With N effective samples
+per pixel, the noise a Gaussian of width sigma leaves falls as 1 / (N sigma^2) (2-D) and its
+bias where the band estimate is short grows as sigma^2. The rule:
 
-    sigma(N) = sigma_band * min(1, (N0 / N) ** (1 / 6)),  N0 = calibrated_spp,
+    sigma(N) = sigma_band * min(1, (N0 / N) ** (1 / 4)),  N0 = calibrated_spp,
 
-never wider than the band allows (N <= N0 keeps sigma_band) and tending to 0 as N grows:
-a converged answer is not blurred.
+so the squared bias falls as 1 / N (as an unfiltered pixel's variance) and the noise
+variance left as 1 / sqrt(N): both fall, the width is never wider than the band allows
+(N <= N0 keeps sigma_band), and it tends to 0 as N grows: a converged answer is not blurred.
+The exponent is measured (docs/method/temporal.md): 1/6 (the asymptotic optimum of 2-D kernel
+smoothing for a fixed bias constant) left more bias on curved virtual surfaces, 1/2 (the
+one-frame noise level kept) stops the noise falling until the kernel is a pixel wide.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from __future__ import annotations
 import drjit as dr
 import numpy as np
 
-NARROWING_EXPONENT = 1.0 / 6.0
+NARROWING_EXPONENT = 0.25
 
 
 def narrowed_sigma(sigma, spp, calibrated_spp: float = 16.0, exponent: float = NARROWING_EXPONENT):
