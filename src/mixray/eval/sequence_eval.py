@@ -17,7 +17,8 @@ Methods, each at the scene's 16 spp a frame, frame n with seed ``SEED + n``: ``s
 (Intel Open Image Denoise on the unfiltered frame, per frame). Per method: ``rmse`` against
 the reference, ``rmse_truth`` against the truth, ``temporal_error`` = RMSE over the pixels
 seen in both of (frame_t - reproject(frame_t-1)) minus the same for the reference, means
-over frames; the synthetic temporal record adds ``worst_frame_ratio`` (max over frames of
+over frames, each with the noise of its reference taken out (``corrected_rmse``, from the
+reference's two independent halves; ``*_raw`` without); the synthetic temporal record adds ``worst_frame_ratio`` (max over frames of
 its RMSE over spatial's) and ``recovery_frames`` (frames after the jump until that ratio
 is within 10 % of its mean over the ``STEADY_FRAMES`` frames before the jump: the ratio, not
 the RMSE, since the frames after the jump show the object elsewhere). Reprojection:
@@ -170,7 +171,9 @@ def converged(renderer: Renderer, spp: int, seed: int) -> np.ndarray:
 
 def build_synthetic(folder: str, progress=print) -> None:
     """Write ``frame_NN.exr`` (plate, truth, reference) of the synthetic sequence into
-    ``folder``/synthetic; seeded (plate 1000 + n, truth 2000 + n, reference 10000 + 100 n)."""
+    ``folder``/synthetic, the truth and the reference as two independent halves (``_a``,
+    ``_b``); seeded (plate 1000 + n, truth halves 2000 + 100 n + k, reference halves
+    10000 + 100 n + 10 k + pass)."""
     scene = load_scene(os.path.join(folder, SCENE_FILE))
     truth = TruthScene(scene)
     out = os.path.join(folder, "synthetic")
@@ -210,7 +213,8 @@ def fr1_frames(folder: str):
 
 
 def build_fr1(folder: str, progress=print) -> None:
-    """Write ``fr1_360/frame_NN.exr`` (reference) for the bundled fr1_360 frames; seeded (20000 + 100 n)."""
+    """Write ``fr1_360/frame_NN.exr`` (the reference's two halves) for the bundled fr1_360
+    frames; seeded (20000 + 100 n + 10 k + pass)."""
     scene, frames = fr1_frames(folder)
     out = os.path.join(folder, "fr1_360")
     os.makedirs(out, exist_ok=True)

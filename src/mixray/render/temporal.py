@@ -3,7 +3,7 @@ sequence, between the tracer and the filter (as SVGF / A-SVGF, for mixray's buff
 
 The real world is static and the virtual objects are placed in world space with known
 camera poses, so a pixel's earlier samples are found by reprojection: the surface it sees
-(its kind's ``position_*``, world metres) is projected into the previous camera and the
+(its kind's ``position_*`` depth at the pixel centre, world metres) is projected into the previous camera and the
 history read there bilinearly, each of the four taps kept only where the previous frame saw
 the same kind of surface (real: it held real samples; virtual: the same ``object_id``) at
 the projected depth (relative ``depth_tolerance``) with a normal within ``normal_angle_deg``.
@@ -21,7 +21,8 @@ local means (``window_px`` box over the pixels holding both) is compared with th
 the current mean (the window's variance over its sample count); beyond ``gradient_reset``
 standard deviations the history is dropped, between ``gradient_keep`` and that it is
 shortened in proportion. A virtual object whose placement changed since the previous frame
-loses its pixels' history outright.
+loses its pixels' history outright, and so do the real pixels it changes in this frame or
+the last (its shadow and bounce light, ``_object_influence``).
 
 The view-dependent glossy term (L_glossy and its parts) is not accumulated: its history is
 rejected every frame (a reflection moves with the camera, not with the surface), so it is
