@@ -1,4 +1,5 @@
-"""The accumulation rule of a still scene: the filter narrows as sigma_1 n^(-1/6), and the
+"""The accumulation rule of a still scene: the filter narrows as sigma_1 n^(-1/4) (the filter
+stage's rule, ``filtering.accumulation``), and the
 buffers combine as per-kind means (a kind's samples only), minima and maxima."""
 
 from __future__ import annotations
@@ -11,12 +12,12 @@ import mixray
 from mixray.view.accumulate import Accumulator, accumulated_frame, accumulated_width_factor
 
 
-def test_width_factor_follows_the_kernel_regression_rate():
-    """64^(1/6) = 2 exactly: 64 frames halve the width; it falls monotonically towards 0."""
+def test_width_factor_follows_the_filter_stage_rule():
+    """16^(1/4) = 2 exactly: 16 frames halve the width; it falls monotonically towards 0."""
     assert accumulated_width_factor(5.0, 1) == 5.0
-    assert abs(accumulated_width_factor(5.0, 64) - 2.5) < 1e-12
-    widths = [accumulated_width_factor(5.0, n) for n in (1, 2, 4, 16, 256, 10**6)]
-    assert all(a > b for a, b in zip(widths, widths[1:])) and abs(widths[-1] - 0.5) < 1e-12
+    assert abs(accumulated_width_factor(5.0, 16) - 2.5) < 1e-12
+    widths = [accumulated_width_factor(5.0, n) for n in (1, 2, 4, 16, 256, 10**8)]
+    assert all(a > b for a, b in zip(widths, widths[1:])) and abs(widths[-1] - 0.05) < 1e-12
 
 
 def test_buffers_combine_per_kind(card_scene):
@@ -52,14 +53,14 @@ def test_buffers_combine_per_kind(card_scene):
 
 
 def test_accumulated_filter_is_narrower_by_the_rule(card_scene):
-    """Sigma is linear in the width factor, so 64 times the frames halve it wherever it is not
+    """Sigma is linear in the width factor, so 16 times the frames halve it wherever it is not
     clipped at the filter's largest radius. The card's plate is smooth and evenly lit (low
-    bands, wide sigmas): the same buffers counted as 2^18 and 2^24 frames (identical frames
+    bands, wide sigmas): the same buffers counted as 2^18 and 2^22 frames (identical frames
     leave the mean as it is) bring E_ind_rv's sigma below the clip."""
     renderer = mixray.Renderer(mixray.load_scene(card_scene))
     buffers = renderer.render(seed=0, filtered=False).buffers
     sigmas = []
-    for n in (2**18, 2**24):
+    for n in (2**18, 2**22):
         acc = Accumulator()
         acc.add(buffers)
         acc.n = n

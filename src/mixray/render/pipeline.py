@@ -247,7 +247,9 @@ class Renderer:
         settings = self.trace_settings(seed, aa, secondary)
         timings: dict[str, float] = {}
         with stage_timer(timings, "cull"):
-            region = self.cull_region() if (self.scene.cull.enabled if cull is None else cull) else None
+            # A temporal history reads every pixel: untraced ones would enter it as zeros.
+            wanted = (self.scene.cull.enabled if cull is None else cull) and history is None
+            region = self.cull_region() if wanted else None
         with stage_timer(timings, "trace"):
             device_buffers = self.trace(settings, profile, None if region is None else region.traced)
             buffers = to_numpy_buffers(device_buffers, self.realmap.shape_hw)

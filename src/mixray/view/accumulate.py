@@ -3,7 +3,7 @@ filtered with a width that narrows as the samples add up, so the image keeps imp
 converges to the tracer's own answer without blur.
 
 The rule is the filter stage's (``render.filtering.accumulation``): after ``n`` frames the
-filter's Gaussian is sigma_n = sigma_1 n^(-1/6) (its width factor c in sigma = c / Omega
+filter's Gaussian is sigma_n = sigma_1 n^(-1/4) (its width factor c in sigma = c / Omega
 scaled so), so at convergence nothing is blurred.
 """
 
