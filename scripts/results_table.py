@@ -28,7 +28,7 @@ COMMANDS = {
     "eval_filter.json": "mixray eval-filter --json docs/eval_filter.json --plots docs --repeats 15",
     "eval.json": "mixray eval --data examples/groundtruth --real-geometry screen,hybrid,hybrid+planes "
     "--json docs/eval.json --report docs/eval",
-    "bench.json": "mixray bench --json docs/bench.json --repeats 7 --profile",
+    "bench.json": "mixray bench --json docs/bench.json --profile --scaling",
 }
 # eval-filter's scenes (variants of the demo); eval's ground-truth scenes keep their names.
 FILTER_SCENES = {"desk": "desk (demo)", "sun": "sun (quarry_01)", "glossy": "glossy Spot"}
@@ -133,25 +133,50 @@ def eval_table(data: dict) -> list[str]:
 
 
 def bench_table(data: dict) -> list[str]:
-    stages = data.get("stages_s", {})
+    """One row per real-geometry mode (``by_mode``; a file without it: its top level), the
+    peer's figures beside them; then the whole commands, the memory and the scaling fits."""
     w, h = data.get("resolution", ["?", "?"])
-    cells = [
-        _seconds(data.get("frame_s_median")),
-        *(_seconds(stages.get(k)) for k in ("trace", "filter", "composite")),
-        _seconds(data.get("peer_path16_s")),
-        _num(data.get("frame_vs_peer"), 2),
+    modes = data.get("by_mode") or {data.get("real_geometry", "screen"): data}
+    rows = [
+        "| real geometry | frame | trace | new capture | edit | new scene set-up | culled "
+        "| Mitsuba path, 16 spp | + OIDN | frame / path |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
+    for name, m in modes.items():
+        label = name + ("+planes" if m.get("extend_planes") else "")
+        culled = m.get("culled_fraction")
+        rows.append(
+            f"| {label} | {_seconds(m.get('frame_s_median'))} | {_seconds(m.get('stages_s', {}).get('trace'))} "
+            f"| {_seconds(m.get('new_frame_s_median'))} | {_seconds(m.get('edit_s_median'))} "
+            f"| {_seconds(m.get('cold_setup_s'))} | {'-' if culled is None else f'{culled:.1%}'} "
+            f"| {_seconds(data.get('peer_path16_s'))} | {_seconds(data.get('peer_path16_oidn_s'))} "
+            f"| {_num(m.get('frame_vs_peer', data.get('frame_vs_peer')), 2)} |"
+        )
+    extra = []
+    if data.get("command_s") is not None:
+        extra.append(
+            f"whole `mixray render` process {_seconds(data['command_s'])} against the peer script's "
+            f"{_seconds(data.get('peer_command_s'))} (ratio {_num(data.get('command_vs_peer'), 2)})"
+        )
+    if data.get("peak_memory_1080p_gb") is not None:
+        extra.append(f"peak memory of a 1920 x 1080 frame {data['peak_memory_1080p_gb']:.2f} GiB")
+    if data.get("raw_ray_test_per_s"):
+        extra.append(
+            f"Mitsuba on the frame's own rays: ray_test {data['raw_ray_test_per_s'] / 1e6:.0f} M/s, "
+            f"ray_intersect_preliminary {(data.get('raw_ray_intersect_per_s') or 0) / 1e6:.0f} M/s"
+        )
+    fits = data.get("scaling_fits") or {}
+    if fits:
+        parts = [f"{k.removeprefix('exponent_')} {_num(v, 2)}" for k, v in fits.items() if k.startswith("exponent_")]
+        extra.append("scaling exponents: " + ", ".join(parts))
+    load = data.get("load_average_1min")
+    load_text = f" Load average {load['start']:.1f} -> {load['end']:.1f}." if load else ""
     note = (
-        f"Warm medians over {data.get('repeats', '?')} frames of the demo at {w} x {h}."
-        f"{_machine(data)} `{COMMANDS['bench.json']}` → `docs/bench.json`."
+        f"Warm medians over {data.get('repeats', '?')} runs of the demo at {w} x {h}"
+        + ("; " + "; ".join(extra) if extra else "")
+        + f".{_machine(data)}{load_text} `{COMMANDS['bench.json']}` → `docs/bench.json`."
     )
-    return [
-        "| frame | trace | filter | composite | Mitsuba path, 16 spp | frame / path |",
-        "|---|---|---|---|---|---|",
-        "| " + " | ".join(cells) + " |",
-        "",
-        note,
-    ]
+    return [*rows, "", note]
 
 
 def results_block(docs: Path) -> str:
