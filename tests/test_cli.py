@@ -16,7 +16,7 @@ from mixray.cli import _parse_seeds, app
 
 from .helpers import write_scene
 
-COMMANDS = ["render", "render-seq", "demo", "bench", "eval", "eval-filter", "flatland"]
+COMMANDS = ["render", "render-seq", "demo", "bench", "eval", "eval-filter", "eval-seq", "flatland", "view"]
 
 
 def invoke(args):
@@ -99,7 +99,7 @@ def test_bad_input_leaves_no_output(tmp_path):
 
 
 def test_render_writes_every_output(tmp_path):
-    """``render`` writes exactly the documented files; filter.exr holds the bands and
+    """``render --outputs all`` writes exactly the documented files; filter.exr holds the bands and
     sigmas; report.json the seed, the stage timings and a description of every buffer in
     buffers.exr (which holds every buffer of the frame, object_id as uint32); the layers
     rebuild the composite (plate x matte x (1 - alpha) + the premultiplied virtual colour,
@@ -110,7 +110,7 @@ def test_render_writes_every_output(tmp_path):
 
     path = write_scene(tmp_path)
     out = tmp_path / "out"
-    result = invoke(["render", str(path), "--out", str(out), "--seed", "3"])
+    result = invoke(["render", str(path), "--out", str(out), "--seed", "3", "--outputs", "all"])
     assert result.exit_code == 0, result.output
     names = sorted(p.name for p in out.iterdir())
     assert names == [

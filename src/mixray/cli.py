@@ -197,10 +197,21 @@ def bench(
     scaling_plot: Path | None = typer.Option(
         None, help="PNG of the scaling records (default: bench_scaling.png beside --json)."
     ),
+    viewer: bool = typer.Option(
+        False,
+        "--viewer",
+        help="Time the interactive session instead: edit -> preview (server, browser), edit -> full frame, "
+        "playback of --sequence, memory over --memory-s seconds of scripted edits (docs/view.md).",
+    ),
+    sequence: Path | None = typer.Option(None, help="With --viewer: a [sequence] scene to time playback on."),
+    memory_s: float = typer.Option(
+        600.0, min=1.0, help="With --viewer: seconds of scripted edits for the memory check."
+    ),
 ):
     """Time what a user waits for: a frame, a new capture, an edit, a new scene, the whole command, against a peer.
 
     Example: mixray bench --json out/bench.json --repeats 5 --profile --scaling
+    (or: mixray bench --viewer --json out/viewer.json --sequence examples/tum_fr1_360/scene.toml)
     """
     from tqdm import tqdm
 
@@ -209,6 +220,15 @@ def bench(
     from .eval.bench import MODES, BenchSettings, full_bench
     from .eval.bench_scaling import plot_scaling
     from .io.bundled import demo_scene_path
+
+    if viewer:
+        from .view.bench import viewer_bench
+
+        backend.use(device)
+        result = viewer_bench(str(scene or demo_scene_path()), sequence and str(sequence), memory_s=memory_s)
+        write_json(json_path, result)
+        typer.echo(json.dumps(result, indent=2, default=float))
+        return
 
     mode_list = tuple(m.strip() for m in modes.split(",") if m.strip())
     if not mode_list or any(m not in MODES for m in mode_list):

@@ -74,7 +74,9 @@ def test_the_tracer_fills_every_buffer_of_the_registry(sunny_floor):
         rectangle([-0.3, 0.0, 1.5], (0.2, 0.2), rotate=(0, 180, 0)),
         rectangle([0.3, 0.0, 1.5], (0.2, 0.2), rotate=(0, 180, 0)),
     ]
-    objects[1].parts[0].material = Material(type="phong", albedo=(0.2, 0.2, 0.2), exponent=16.0, specular=(0.5, 0.5, 0.5))
+    objects[1].parts[0].material = Material(
+        type="phong", albedo=(0.2, 0.2, 0.2), exponent=16.0, specular=(0.5, 0.5, 0.5)
+    )
     b = _render(constant_environment(), objects)
     _check_filled(b, optional_present=False)
     assert set(b.as_dict()) == {s.name for s in REGISTRY if not s.optional}

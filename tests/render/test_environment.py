@@ -80,7 +80,9 @@ def test_split_table_gives_the_sun_whole_strata_and_stays_unbiased():
 def _sphere_renderer(env_source):
     intr = Intrinsics(40.0, 40.0, 12.0, 12.0)
     capture = plane_capture([0, 0, 50.0], [0, 0, -1], intr, 24, 24)  # far background wall
-    ball = VirtualObject.single({"type": "sphere", "center": [0, 0, 2.0], "radius": 0.5}, Material(albedo=(0.8, 0.8, 0.8)))
+    ball = VirtualObject.single(
+        {"type": "sphere", "center": [0, 0, 2.0], "radius": 0.5}, Material(albedo=(0.8, 0.8, 0.8))
+    )
     env = load_environment(demo_file("brown_photostudio_06_1k.hdr"), rotation=(0, 40, 0))
     return Renderer(Scene(capture, env, [ball], TraceSettings(aa=16, secondary=64)), env_source=env_source)
 

@@ -118,3 +118,19 @@ def test_planes_stand_only_for_unseen_geometry(floor_scene_parts):
     plain = Renderer(replace(scene, geometry=GeometrySettings()))
     e_plain = np.mean([plain.render(seed=s, filtered=False).buffers.E_dir_r[..., 1] for s in range(2)], axis=0)
     assert np.abs(e - e_plain).max() < 1e-6  # the plane blocked none of the floor's rays
+
+
+def test_a_depth_map_too_coarse_for_any_triangle_leaves_hybrid_to_the_march(tmp_path):
+    """write_scene's 16 x 12 plate 1 m away has 5 cm pixels, the edge rule's limit: every
+    edge is cut, there is no mesh to meet, and hybrid renders what screen renders."""
+    import mixray
+
+    from ..helpers import write_scene
+
+    screen = mixray.Renderer(mixray.load_scene(write_scene(tmp_path))).render(seed=0)
+    hybrid_path = write_scene(tmp_path, render={"real_geometry": '"hybrid"', "extend_planes": "true"})
+    renderer = mixray.Renderer(mixray.load_scene(hybrid_path))
+    assert renderer.real_geometry.mesh_scene is None
+    hybrid = renderer.render(seed=0)
+    assert np.all(np.isfinite(hybrid.composite))
+    assert np.abs(hybrid.composite - screen.composite).max() <= 1e-5 * screen.composite.max()

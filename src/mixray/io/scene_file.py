@@ -459,7 +459,9 @@ def load_scene(path: str | os.PathLike) -> Scene:
         seed=r.number("seed", 0, integer=True, minimum=0, maximum=2**63 - 1),
     )
     if trace.aa * trace.secondary > MAX_SAMPLES:
-        raise r.error("secondary", f"aa x secondary must be <= {MAX_SAMPLES} samples a pixel, got {trace.aa * trace.secondary}")
+        raise r.error(
+            "secondary", f"aa x secondary must be <= {MAX_SAMPLES} samples a pixel, got {trace.aa * trace.secondary}"
+        )
     d = MarchSettings()
     march = MarchSettings(
         t_start_m=r.number("ss_start", d.t_start_m, positive=True),
@@ -479,5 +481,7 @@ def load_scene(path: str | os.PathLike) -> Scene:
     cull = r.table.get("cull", CullSettings.enabled)
     if not isinstance(cull, bool):
         raise r.error("cull", f"expected true or false, got {cull!r}")
-    cull_settings = CullSettings(enabled=cull, tolerance=r.number("cull_tolerance", CullSettings.tolerance, positive=True))
+    cull_settings = CullSettings(
+        enabled=cull, tolerance=r.number("cull_tolerance", CullSettings.tolerance, positive=True)
+    )
     return Scene(capture, environment, objects, trace, march, path, sequence, geometry, cull_settings)

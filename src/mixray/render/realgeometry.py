@@ -160,8 +160,10 @@ class RealGeometry:
                 vertices, faces = depth_mesh_arrays(
                     realmap.depth_filled_m, realmap.intr, realmap.cam_to_world, settings.max_edge_ratio
                 )
-                mesh = mitsuba_mesh("depth_mesh", vertices, faces)
-            self.mesh_scene = mi.load_dict({"type": "scene", "real_mesh": mesh})
+                # Every edge cut (pixels coarser than the edge rule allows): no mesh to meet.
+                mesh = mitsuba_mesh("depth_mesh", vertices, faces) if len(faces) else None
+            if mesh is not None:
+                self.mesh_scene = mi.load_dict({"type": "scene", "real_mesh": mesh})
         self.planes = []
         if settings.extend_planes:
             step = 4  # every 4th pixel per axis: enough points for RANSAC, a sixteenth of the work

@@ -54,10 +54,7 @@ class PixelGrid:
         coarse = PixelGrid(-(-self.height // stride), -(-self.width // stride))
         col, row = coarse.coords
         sources = [
-            mi.UInt32(
-                dr.minimum(row * stride + dy, self.h - 1) * self.w
-                + dr.minimum(col * stride + dx, self.w - 1)
-            )
+            mi.UInt32(dr.minimum(row * stride + dy, self.h - 1) * self.w + dr.minimum(col * stride + dx, self.w - 1))
             for dy in range(stride)
             for dx in range(stride)
         ]
