@@ -18,6 +18,7 @@ from mixray.sequence.loaders import read_camera_file
 from .cases import CaseFolder, check_case
 from .conftest import cases
 from .files import SIZES, base_files, base_scene, record3d, toml_document, tum_folder, zipped
+from .layouts import gltf_json, obj_with_mtl, open3d_folder, scannet_folder
 from .mutations import finite, hostile_value, mutated, text_lines_mutated
 from .scenes import scene_case
 
@@ -150,3 +151,83 @@ def test_record3d_capture(folder, data):
     tree = {**base_files(), "scan.r3d": data, "scene.toml": toml_document(doc).encode()}
     path = os.path.join(folder.fresh(tree), "scene.toml")
     check_case("record3d", lambda: mixray.load_scene(path), needs_field=False)  # a broken zip is the whole file
+
+
+def one_file_mutated(files: dict[str, bytes]):
+    """``files`` with one of them (drawn) mutated as its extension suggests."""
+    return st.sampled_from(sorted(files)).flatmap(
+        lambda n: mutated(files[n], os.path.splitext(n)[1]).map(lambda b: {**files, n: b})
+    )
+
+
+def scene_with_object(mesh: str, files: dict[str, bytes]) -> dict[str, bytes]:
+    doc = base_scene()
+    doc["object"][0]["mesh"] = mesh
+    doc["object"][0].pop("material", None)  # the asset's own materials
+    return {**base_files(), **files, "scene.toml": toml_document(doc).encode()}
+
+
+@settings(max_examples=cases(150))
+@given(files=one_file_mutated(obj_with_mtl()))
+def test_obj_with_mtl_in_scene(folder, files):
+    """An OBJ naming its MTL and a map_Kd texture, one of the three mutated."""
+    path = os.path.join(folder.fresh(scene_with_object("tetra_mtl.obj", files)), "scene.toml")
+    check_case("obj+mtl", lambda: mixray.load_scene(path), needs_field=False)  # a broken OBJ is the whole file
+
+
+@st.composite
+def gltf_case(draw):
+    """tetra.gltf with one JSON value replaced by a hostile one, or its text or .bin mutated."""
+    import json
+
+    files = gltf_json()
+    kind = draw(st.sampled_from(["value", "bytes"]))
+    if kind == "bytes":
+        return draw(one_file_mutated(files))
+    doc = json.loads(files["tetra.gltf"])
+    path = draw(
+        st.sampled_from(
+            [
+                ("accessors", 0, "count"),
+                ("accessors", 1, "componentType"),
+                ("bufferViews", 1, "byteOffset"),
+                ("buffers", 0, "uri"),
+                ("nodes", 0, "translation"),
+                ("meshes", 0, "primitives"),
+                ("materials", 0, "pbrMetallicRoughness"),
+                ("scene",),
+            ]
+        )
+    )
+    target = doc
+    for key in path[:-1]:
+        target = target[key]
+    target[path[-1]] = draw(st.one_of(hostile_value, st.lists(st.one_of(finite, st.floats()), max_size=5)))
+    return {**files, "tetra.gltf": json.dumps(doc, allow_nan=True).encode()}
+
+
+@settings(max_examples=cases(200))
+@given(files=gltf_case())
+def test_gltf_json_in_scene(folder, files):
+    """A .gltf (JSON) with an external .bin, read as a scene's object."""
+    path = os.path.join(folder.fresh(scene_with_object("tetra.gltf", files)), "scene.toml")
+    check_case("gltf", lambda: mixray.load_scene(path))
+
+
+@settings(max_examples=cases(150))
+@given(
+    case=st.sampled_from(["open3d", "scannet"]).flatmap(
+        lambda layout: one_file_mutated(open3d_folder() if layout == "open3d" else scannet_folder()).map(
+            lambda files: (layout, files)
+        )
+    )
+)
+def test_open3d_and_scannet_captures(folder, case):
+    """The Open3D and ScanNet layouts, one of their files mutated, read as a scene's [sequence]."""
+    layout, files = case
+    doc = base_scene()
+    del doc["capture"]
+    doc["sequence"] = {"path": "cap", "layout": layout, "fusion": False}
+    tree = {**{f"cap/{k}": v for k, v in files.items()}, **base_files(), "scene.toml": toml_document(doc).encode()}
+    path = os.path.join(folder.fresh(tree), "scene.toml")
+    check_case(layout, lambda: mixray.load_scene(path), needs_field=False)  # an unreadable file is the whole file

@@ -35,6 +35,15 @@ _TRIANGLES, _STRIP, _FAN = 4, 5, 6
 GLTF_TO_OBJECT = np.diag([1.0, -1.0, -1.0, 1.0])  # a half turn about x: y up -> -y, +z front -> -z
 
 
+def _integer(value, fld: str, error, default=None, upper: int = MAX_ASSET_BYTES) -> int:
+    """A JSON integer field in [0, upper] (``default`` where absent); else ``error(fld, ...)``."""
+    if value is None and default is not None:
+        return default
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= upper:
+        raise error(fld, f"must be an integer in [0, {upper}], got {value!r}")
+    return value
+
+
 class _Asset:
     """A parsed glTF document with its buffers, answering accessor and image reads."""
 
@@ -95,7 +104,8 @@ class _Asset:
                     raise self.error(f"buffers[{index}].uri", "missing (only a .glb's first buffer may omit it)")
             else:
                 data = self.uri_bytes(buf.uri, f"buffers[{index}].uri")
-            if buf.byteLength is not None and len(data) < buf.byteLength:
+            declared = _integer(buf.byteLength, f"buffers[{index}].byteLength", self.error, len(data))
+            if len(data) < declared:
                 raise self.error(f"buffers[{index}].byteLength", f"declares {buf.byteLength} bytes, has {len(data)}")
             self._buffers[index] = bytes(data)
         return self._buffers[index]
@@ -104,36 +114,40 @@ class _Asset:
         """(bytes, byteStride) of a bufferView."""
         view = self.item("bufferViews", index, fld)
         data = self.buffer(view.buffer, f"bufferViews[{index}].buffer")
-        start, length = view.byteOffset or 0, view.byteLength
-        if not isinstance(length, int) or start < 0 or length < 0 or start + length > len(data):
-            raise self.error(f"bufferViews[{index}]", f"bytes {start}..{start + (length or 0)} outside the buffer")
-        return data[start : start + length], view.byteStride
+        start = _integer(view.byteOffset, f"bufferViews[{index}].byteOffset", self.error, 0)
+        length = _integer(view.byteLength, f"bufferViews[{index}].byteLength", self.error)
+        stride = _integer(view.byteStride, f"bufferViews[{index}].byteStride", self.error, 0, 252) or None
+        if start + length > len(data):
+            raise self.error(f"bufferViews[{index}]", f"bytes {start}..{start + length} outside the buffer")
+        return data[start : start + length], stride
 
     def accessor(self, index, fld: str) -> np.ndarray:
         """An accessor's elements as an N x width array (float64 where normalised)."""
         acc = self.item("accessors", index, fld)
         where = f"accessors[{index}]"
-        dtype, width = _COMPONENTS.get(acc.componentType), _WIDTH.get(acc.type)
+        hashable = (int, str, type(None))
+        dtype = _COMPONENTS.get(acc.componentType) if isinstance(acc.componentType, hashable) else None
+        width = _WIDTH.get(acc.type) if isinstance(acc.type, hashable) else None
         if dtype is None or width is None:
             raise self.error(where, f"unsupported componentType {acc.componentType} / type {acc.type!r}")
-        count = acc.count
-        if not isinstance(count, int) or not 0 <= count <= MAX_MESH_ELEMENTS:
-            raise self.error(f"{where}.count", f"must be an integer in [0, {MAX_MESH_ELEMENTS}], got {count!r}")
+        count = _integer(acc.count, f"{where}.count", self.error, upper=MAX_MESH_ELEMENTS)
+        offset = _integer(acc.byteOffset, f"{where}.byteOffset", self.error, 0)
         out = np.zeros((count, width), dtype)
         if acc.bufferView is not None:
             data, stride = self.view_bytes(acc.bufferView, f"{where}.bufferView")
-            out = self.strided(data, (acc.byteOffset or 0, stride), dtype, (count, width), where)
+            out = self.strided(data, (offset, stride), dtype, (count, width), where)
         if acc.sparse is not None:
             sp = acc.sparse
             idx_data, _ = self.view_bytes(sp.indices.bufferView, f"{where}.sparse.indices.bufferView")
             val_data, _ = self.view_bytes(sp.values.bufferView, f"{where}.sparse.values.bufferView")
-            idx_type = _COMPONENTS.get(sp.indices.componentType, np.uint32)
-            if not isinstance(sp.count, int) or not 0 <= sp.count <= count:
-                raise self.error(f"{where}.sparse.count", f"must be an integer in [0, {count}], got {sp.count!r}")
-            idx = self.strided(idx_data, (sp.indices.byteOffset or 0, None), idx_type, (sp.count, 1), f"{where}.sparse")
-            vals = self.strided(
-                val_data, (sp.values.byteOffset or 0, None), dtype, (sp.count, width), f"{where}.sparse"
-            )
+            idx_type = _COMPONENTS.get(sp.indices.componentType) if isinstance(sp.indices.componentType, int) else None
+            if idx_type not in (np.uint8, np.uint16, np.uint32):
+                raise self.error(f"{where}.sparse.indices.componentType", f"unsupported {sp.indices.componentType!r}")
+            _integer(sp.count, f"{where}.sparse.count", self.error, upper=count)
+            idx_offset = _integer(sp.indices.byteOffset, f"{where}.sparse.indices.byteOffset", self.error, 0)
+            val_offset = _integer(sp.values.byteOffset, f"{where}.sparse.values.byteOffset", self.error, 0)
+            idx = self.strided(idx_data, (idx_offset, None), idx_type, (sp.count, 1), f"{where}.sparse")
+            vals = self.strided(val_data, (val_offset, None), dtype, (sp.count, width), f"{where}.sparse")
             if idx.size and idx.max() >= count:
                 raise self.error(f"{where}.sparse.indices", f"index {int(idx.max())} >= count {count}")
             out = out.copy()

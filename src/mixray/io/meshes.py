@@ -60,7 +60,10 @@ def read_obj_mtl(path: str) -> list[MeshPart]:
         uv, pbr = None, MetallicRoughness((0.8, 0.8, 0.8), metallic=0.0, roughness=1.0)
         material = getattr(geom.visual, "material", None)
         if material is not None:
-            uv, pbr = _mtl_material(geom, material, ignored)
+            try:
+                uv, pbr = _mtl_material(geom, material, ignored, path)
+            except (OSError, SyntaxError, ValueError) as exc:  # map_Kd decodes lazily: PIL fails here
+                raise InputError(path, f"mtl.map_Kd ({name})", f"cannot read the texture: {exc}") from exc
         vertices, faces = np.asarray(geom.vertices, np.float64), np.asarray(geom.faces, np.uint32)
         parts.append(MeshPart(name, vertices, faces, np.asarray(geom.vertex_normals, np.float64), uv, pbr))
     if ignored:
@@ -70,7 +73,7 @@ def read_obj_mtl(path: str) -> list[MeshPart]:
     return parts
 
 
-def _mtl_material(geom, material, ignored: set) -> tuple[np.ndarray | None, MetallicRoughness]:
+def _mtl_material(geom, material, ignored: set, path: str) -> tuple[np.ndarray | None, MetallicRoughness]:
     """(uv with v = 0 at the top row, diffuse metallic-roughness) of a trimesh MTL material;
     ``Kd`` is a linear reflectance, ``map_Kd`` an sRGB image."""
     from .images import srgb_to_linear
@@ -78,12 +81,15 @@ def _mtl_material(geom, material, ignored: set) -> tuple[np.ndarray | None, Meta
     keys = getattr(material, "kwargs", None) or {}
     kd = np.asarray(keys.get("kd", (0.8, 0.8, 0.8)), np.float64).ravel()[:3]
     if kd.size != 3 or not np.all(np.isfinite(kd)):
-        raise InputError(geom.metadata.get("file_path"), "mtl.Kd", f"expected 3 finite numbers, got {keys.get('kd')!r}")
+        raise InputError(path, "mtl.Kd", f"expected 3 finite numbers, got {keys.get('kd')!r}")
     ignored.update(k for k in keys if k.lower() not in ("kd", "map_kd", "newmtl", "illum", "ka"))
     texture, uv = None, None
     image = getattr(material, "image", None)
     geom_uv = getattr(geom.visual, "uv", None)
-    if image is not None and geom_uv is not None and len(geom_uv) == len(geom.vertices):
+    geom_uv = None if geom_uv is None else np.asarray(geom_uv, np.float64)
+    if geom_uv is not None and (geom_uv.shape != (len(geom.vertices), 2) or not np.all(np.isfinite(geom_uv))):
+        raise InputError(path, "vt", f"expected one finite (u, v) per vertex, got shape {geom_uv.shape}")
+    if image is not None and geom_uv is not None:
         texture = (srgb_to_linear(np.asarray(image.convert("RGB"), np.float32) / 255.0) * kd).astype(np.float32)
         uv = np.column_stack([geom_uv[:, 0], 1.0 - geom_uv[:, 1]])  # OBJ's v runs up from the bottom row
     return uv, MetallicRoughness(tuple(kd), texture, metallic=0.0, roughness=1.0)

@@ -57,8 +57,11 @@ def read_intrinsic_json(path: str) -> tuple[Intrinsics, tuple[int, int]]:
 
 def read_trajectory_log(path: str) -> list[np.ndarray]:
     """The camera-to-world 4 x 4 matrices of a ``trajectory.log``, in file order."""
-    with open(path) as fh:
-        lines = [(n, line.split()) for n, line in enumerate(fh, 1) if line.strip()]
+    try:
+        with open(path, encoding="utf-8") as fh:
+            lines = [(n, line.split()) for n, line in enumerate(fh, 1) if line.strip()]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(path, None, f"cannot read: {exc}") from exc
     if not lines or len(lines) % 5:
         raise InputError(path, None, f"expected blocks of 5 lines (ids, then 4 matrix rows), got {len(lines)} lines")
     poses = []
