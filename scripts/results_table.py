@@ -174,7 +174,8 @@ def bench_table(data: dict) -> list[str]:
     note = (
         f"Warm medians over {data.get('repeats', '?')} runs of the demo at {w} x {h}"
         + ("; " + "; ".join(extra) if extra else "")
-        + f".{_machine(data)}{load_text} `{COMMANDS['bench.json']}` → `docs/bench.json`."
+        + (" (from an earlier, loaded run: `scaling_source`)" if "scaling_source" in data else "")
+        + f".{_machine(data)}{load_text} `{data.get('command_line', COMMANDS['bench.json'])}` → `docs/bench.json`."
     )
     return [*rows, "", note]
 
