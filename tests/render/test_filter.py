@@ -24,15 +24,6 @@ from mixray.render.tracer import TraceSettings
 SHARED_EXPONENT_RTOL = 2.0**-9 + 1e-6
 
 
-@pytest.fixture(scope="module")
-def plane_frame():
-    """A fronto-parallel real plane under a white furnace: unoccluded and flat everywhere."""
-    intr = Intrinsics(60.0, 60.0, 32.0, 24.0)
-    capture = plane_capture([0, 0, 2.0], [0, 0, -1], intr, 64, 48)
-    r = Renderer(Scene(capture, constant_environment(), [], TraceSettings(aa=4, secondary=4)))
-    return r, r.render(seed=1, filtered=False)
-
-
 def run_filter(r, buffers):
     """The renderer's filter as if its scene had a Phong material (n = 32): the test scenes
     have none, and the stage skips the glossy buffers of scenes without one."""

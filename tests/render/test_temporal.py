@@ -9,15 +9,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from mixray import Renderer
-from mixray.eval.synthetic import plane_capture
-from mixray.io.scene_file import Scene
 from mixray.render.buffers import Buffers
 from mixray.render.camera import Intrinsics, backproject
-from mixray.render.environment import constant_environment
 from mixray.render.filtering.accumulation import narrowed_sigma
 from mixray.render.temporal import Geometry, TemporalAccumulator, TemporalSettings, View, camera_points, warp
-from mixray.render.tracer import TraceSettings
 
 W, H = 40, 30
 INTR = Intrinsics(40.0, 40.0, 19.5, 14.5)
@@ -207,15 +202,6 @@ def test_the_filter_narrows_as_sample_count_grows_and_never_blurs_a_converged_an
     device = narrowed_sigma(mi.Float(sigma), mi.Float(spp))
     np.testing.assert_allclose(np.asarray(device), out, rtol=1e-5)
     assert dr.width(device) == 6
-
-
-@pytest.fixture(scope="module")
-def plane_frame():
-    """A fronto-parallel real plane under a white furnace, one unfiltered 16-spp frame."""
-    intr = Intrinsics(60.0, 60.0, 32.0, 24.0)
-    capture = plane_capture([0, 0, 2.0], [0, 0, -1], intr, 64, 48)
-    r = Renderer(Scene(capture, constant_environment(), [], TraceSettings(aa=4, secondary=4)))
-    return r, r.render(seed=1, filtered=False)
 
 
 def test_a_filter_given_converged_buffers_returns_them(plane_frame):

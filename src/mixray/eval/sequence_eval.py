@@ -37,7 +37,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..errors import InputError
-from ..io.images import read_exr
+from ..io.images import read_exr, write_exr
 from ..io.scene_file import load_scene
 from ..render.camera import pixel_centre_rays
 from ..render.capture import Capture
@@ -78,20 +78,6 @@ def camera_path(frames: int = FRAMES, pitch_deg: float = groundtruth.SCENES["des
 
 def frame_path(folder: str, n: int) -> str:
     return os.path.join(folder, f"frame_{n:02d}.exr")
-
-
-def write_half_exr(path: str, channels: dict[str, np.ndarray]) -> None:
-    """RGB images as a half-float EXR (ZIP), channels NAME.R/G/B: the cache's precision
-    (2^-11 relative) is far below the errors it measures."""
-    import OpenEXR
-
-    flat = {
-        f"{k}.{c}": np.ascontiguousarray(v[..., i], np.float16)
-        for k, v in channels.items()
-        for i, c in enumerate("RGB")
-    }
-    with OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, flat) as f:
-        f.write(path)
 
 
 def read_rgb(path: str, name: str) -> np.ndarray:
@@ -192,7 +178,8 @@ def build_synthetic(folder: str, progress=print) -> None:
         place_objects(renderer, n)
         halves = [converged(renderer, REFERENCE_SPP // 2, 10000 + 100 * n + 10 * k) for k in (0, 1)]
         images = {"plate": plate, "truth_a": truth_halves[0], "truth_b": truth_halves[1]}
-        write_half_exr(frame_path(out, n), {**images, "reference_a": halves[0], "reference_b": halves[1]})
+        # Half floats (2^-11 relative): far below the errors the cache serves to measure.
+        write_exr(frame_path(out, n), {**images, "reference_a": halves[0], "reference_b": halves[1]}, half=True)
         progress(f"synthetic frame {n}: {time.perf_counter() - t0:.1f} s")
 
 
@@ -226,7 +213,7 @@ def build_fr1(folder: str, progress=print) -> None:
         else:
             renderer.set_capture(capture, surface)
         halves = [converged(renderer, FR1_REFERENCE_SPP // 2, 20000 + 100 * n + 10 * k) for k in (0, 1)]
-        write_half_exr(frame_path(out, n), {"reference_a": halves[0], "reference_b": halves[1]})
+        write_exr(frame_path(out, n), {"reference_a": halves[0], "reference_b": halves[1]}, half=True)
         progress(f"fr1_360 frame {n}: {time.perf_counter() - t0:.1f} s")
 
 

@@ -125,14 +125,15 @@ def read_linear_rgb(path: str, field: str) -> tuple[np.ndarray, bool]:
     return img.astype(np.float32), False
 
 
-def write_exr(path: str, channels: dict[str, np.ndarray]) -> None:
-    """Multi-channel EXR (ZIP): arrays H x W or H x W x 3 / 4 (named .R .G .B .A), float32,
-    or uint32 where they are (object ids)."""
+def write_exr(path: str, channels: dict[str, np.ndarray], half: bool = False) -> None:
+    """Multi-channel EXR (ZIP): arrays H x W or H x W x 3 / 4 (named .R .G .B .A), float32
+    (float16 with ``half``), or uint32 where they are (object ids)."""
     import OpenEXR
 
     flat: dict[str, np.ndarray] = {}
+    floats = np.float16 if half else np.float32
     for name, arr in channels.items():
-        arr = np.ascontiguousarray(arr, dtype=np.uint32 if np.asarray(arr).dtype == np.uint32 else np.float32)
+        arr = np.ascontiguousarray(arr, dtype=np.uint32 if np.asarray(arr).dtype == np.uint32 else floats)
         if arr.ndim == 2:
             flat[name] = arr
         else:
