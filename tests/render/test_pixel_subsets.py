@@ -98,3 +98,34 @@ def test_tiled_wavefront_equals_the_whole_frame(monkeypatch):
     tiled = to_numpy_buffers(r.trace(settings), r.realmap.shape_hw)
     for name, value in whole.as_dict().items():
         assert np.array_equal(value, getattr(tiled, name)), name
+
+
+def test_tiles_of_a_few_rows_equal_the_whole_frame_and_a_hook_can_abandon_them():
+    """``Tiling`` of 8 rows: the same buffers as one wavefront, the hook called once a tile
+    (ceil(height / 8) times), and an exception it raises stops the frame there."""
+    from mixray.render.buffers import to_numpy_buffers
+    from mixray.render.tracer import Tiling
+
+    r = Renderer(far_ball_scene())
+    settings = r.trace_settings(seed=5)
+    whole = to_numpy_buffers(r.trace(settings), r.realmap.shape_hw)
+    calls = []
+    r.tiling = Tiling(rows=8, before_tile=lambda: calls.append(1))
+    tiled = to_numpy_buffers(r.trace(settings), r.realmap.shape_hw)
+    assert len(calls) == -(-r.realmap.height // 8)
+    for name, value in whole.as_dict().items():
+        assert np.array_equal(value, getattr(tiled, name)), name
+
+    class Stop(Exception):
+        pass
+
+    def stop_at_third():
+        calls.append(1)
+        if len(calls) == 3:
+            raise Stop
+
+    calls.clear()
+    r.tiling = Tiling(rows=8, before_tile=stop_at_third)
+    with pytest.raises(Stop):
+        r.trace(settings)
+    assert len(calls) == 3

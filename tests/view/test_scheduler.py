@@ -7,7 +7,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from mixray.view.scheduler import Op, Scheduler, coalesced
+from mixray.view.scheduler import Interrupted, Op, Scheduler, coalesced
 
 
 def test_a_run_of_moves_of_one_object_keeps_its_last_up_to_a_barrier():
@@ -70,5 +70,77 @@ def test_previews_follow_edits_and_a_stale_full_frame_is_dropped():
         assert shown_frames[-2:] == [("preview", two), ("full", two)]
         assert scheduler.published.edit_id == two
         assert worker.calls.index(("preview", two)) > worker.calls.index(("full", one))
+    finally:
+        scheduler.stop()
+
+
+class TiledWorker(Worker):
+    """A full frame of ``tiles`` tiles, asking the scheduler before each whether to go on,
+    as ``Session`` does through ``render.tracer.Tiling``."""
+
+    def __init__(self, scheduler_box: list, tiles: int = 20, tile_s: float = 0.05):
+        super().__init__(0.0)
+        self.box, self.tiles, self.tile_s = scheduler_box, tiles, tile_s
+        self.traced: list[tuple[int, int]] = []  # (edit id, tiles traced) per full frame begun
+        self.third_tile = threading.Event()
+
+    def full(self, edit_id):
+        self.calls.append(("full", edit_id))
+        self.traced.append((edit_id, 0))
+        for k in range(self.tiles):
+            if self.box[0].urgent():
+                raise Interrupted
+            if k == 2:
+                self.third_tile.set()
+            time.sleep(self.tile_s)
+            self.traced[-1] = (edit_id, k + 1)
+        return Rec(edit_id, "full", t_done=time.monotonic())
+
+
+def test_an_edit_interrupts_a_tiled_full_frame_at_the_next_tile():
+    """An edit received in the middle of a 1 s full frame is previewed after at most one
+    0.05 s tile (not after the frame), the interrupted frame is never shown, and the edit's
+    own full frame is rendered whole once input settles."""
+    box: list = []
+    worker = TiledWorker(box)
+    scheduler = Scheduler(worker, settle_s=0.05, max_frames=1, playback_fps=10.0)
+    box.append(scheduler)
+    shown_frames = []
+    scheduler.subscribe(lambda m: shown_frames.append((m["quality"], m["edit_id"])))
+    scheduler.thread.start()
+    try:
+        assert scheduler.ready.wait(10)
+        assert worker.third_tile.wait(10)  # the first full frame (edit 0) is under way
+        t0 = time.monotonic()
+        with scheduler.lock:
+            one = scheduler.submit(lambda: None)
+        scheduler.wait_for(one, "preview", timeout=10)
+        waited = time.monotonic() - t0
+        shown = scheduler.wait_for(one, "full", timeout=10)
+        assert shown.edit_id == one
+        begun = dict(worker.traced)
+        assert 3 <= begun[0] < worker.tiles  # edit 0's frame stopped after its third tile or so
+        assert begun[one] == worker.tiles
+        assert ("full", 0) not in shown_frames
+        assert waited < 0.5 * worker.tiles * worker.tile_s  # far less than the rest of the frame
+    finally:
+        scheduler.stop()
+
+
+def test_play_interrupts_a_tiled_full_frame():
+    """Pressing play in the middle of a full frame starts the next sequence frame at once."""
+    box: list = []
+    worker = TiledWorker(box)
+    advanced = threading.Event()
+    worker.advance = lambda: (advanced.set(), Rec(0, "preview", frame_index=1, t_done=time.monotonic()))[1]
+    scheduler = Scheduler(worker, settle_s=0.05, max_frames=1, playback_fps=10.0)
+    box.append(scheduler)
+    scheduler.thread.start()
+    try:
+        assert scheduler.ready.wait(10)
+        assert worker.third_tile.wait(10)
+        scheduler.set_playing(True)
+        assert advanced.wait(10)
+        assert dict(worker.traced)[0] < worker.tiles
     finally:
         scheduler.stop()

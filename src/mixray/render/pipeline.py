@@ -28,7 +28,7 @@ from .realgeometry import RealGeometry, RealWorld
 from .realworld import RealWorldMap, Surface
 from .spectrum import detect_sun, environment_power, power_band
 from .temporal import TemporalAccumulator, View
-from .tracer import TraceScene, TraceSettings
+from .tracer import Tiling, TraceScene, TraceSettings
 from .virtual import VirtualScene
 
 
@@ -61,6 +61,7 @@ class Renderer:
         self.env_source = env_source
         self.setup_timings: dict[str, float] = {}
         self._region = None  # (what it depends on, CullRegion)
+        self.tiling: Tiling | None = None  # how frames are traced in tiles (``tracer.Tiling``; None: as memory needs)
         with stage_timer(self.setup_timings, "real_world_map"):
             self.realmap = RealWorldMap(scene.capture, scene.march, surface)
         self._build_environment(self.setup_timings)
@@ -227,7 +228,7 @@ class Renderer:
     def trace(self, settings: TraceSettings, profile: dict | None = None, pixels=None) -> Buffers:
         """The two-mode tracer's per-pixel buffers, as Dr.Jit arrays (what ``render`` hands
         the filter stage); ``pixels``: the row-major pixel indices to trace (default all)."""
-        return tracer.trace(self.trace_scene, settings, profile, pixels)
+        return tracer.trace(self.trace_scene, settings, profile, pixels, self.tiling)
 
     def render(
         self,

@@ -40,11 +40,21 @@ def scripted_drag(session: Session, steps: int, interval_s: float) -> None:
 
 
 def frame_s_median(session: Session, repeats: int = 3) -> float:
-    """Warm median wall time (s) of one full filtered frame of the session's scene (render thread idle)."""
+    """Warm median wall time (s) of one full filtered frame of the session's scene as ``mixray
+    render`` traces it (in one piece, not in the session's interruptible tiles; render thread idle)."""
+    renderer = session.full_renderer
+
+    def untiled():
+        tiling, renderer.tiling = renderer.tiling, None
+        try:
+            renderer.render(seed=session.scene.trace.seed)
+        finally:
+            renderer.tiling = tiling
+
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        session._call(lambda: session.full_renderer.render(seed=session.scene.trace.seed))
+        session._call(untiled)
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
 

@@ -6,8 +6,10 @@ Rules: a preview follows every change, before newer edits are applied; the pendi
 drained and applied together (a run of moves of one object as its last move); a full frame starts only once no edit has come for ``settle_s``; a
 frame that finishes after a newer edit was received is dropped (``stale``); a frame is
 published only if it is newer than the one on show (edit id, then a new sequence frame,
-then full over preview, then more samples). A full frame rendered in tiles (once the
-renderer traces pixel subsets) is a run of items, each checking ``stale`` before it starts.
+then full over preview, then more samples). Full and accumulated frames are traced in
+tiles (``render.tracer.Tiling``); before each tile the worker asks ``urgent`` and raises
+``Interrupted`` where an op or a due playback frame waits: the frame is dropped and the
+waiting work runs at once (a Dr.Jit kernel cannot be cancelled, a tile is short).
 """
 
 from __future__ import annotations
@@ -27,6 +29,10 @@ from ..errors import InputError
 
 log = logging.getLogger("mixray.view")
 RANK = {"preview": 0, "full": 1}
+
+
+class Interrupted(Exception):
+    """Raised between a frame's tiles: newer work waits, the frame is dropped."""
 
 
 @dataclass
@@ -118,6 +124,12 @@ class Scheduler:
         with self.lock:
             return self.edit_id != edit_id or any(op.edit_id for op in self.ops)
 
+    def urgent(self) -> bool:
+        """Whether work waits that a full frame must not hold up: an op (an edit, a call), a
+        due playback frame, or a stop."""
+        with self.lock:
+            return bool(self.ops) or self.stopped or (self.playing and time.monotonic() >= self.next_tick)
+
     def set_playing(self, playing: bool) -> None:
         with self.lock:
             self.playing = playing
@@ -179,6 +191,10 @@ class Scheduler:
                 rec = item.run()
                 if rec is not None and (item.kind in ("preview", "advance") or not self.stale(item.edit_id)):
                     self.publish(rec)
+            except Interrupted:
+                with self.lock:
+                    if item.kind == "full" and self.full_done == item.edit_id:
+                        self.full_done = None  # rendered again once input settles
             except Exception as exc:
                 self.error(exc)
 

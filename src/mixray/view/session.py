@@ -18,11 +18,12 @@ from ..io.scene_file import load_scene
 from ..render.environment import make_environment
 from ..render.pipeline import Renderer
 from ..render.resample import resize_color, resize_depth, scale_intrinsics
+from ..render.tracer import Tiling
 from .accumulate import Accumulator, accumulated_frame
 from .document import ObjectEntry, SceneDocument, free_name, placement_fields, table_placement
 from .frames import FrameRecord
 from .placing import aligned_rotate, drop_on_surface, object_frame_vertices, surface_at
-from .scheduler import Scheduler
+from .scheduler import Interrupted, Scheduler
 
 
 @dataclass
@@ -33,6 +34,8 @@ class ViewSettings:
     settle_s: float = 0.2  # quiet time after an edit before a full frame starts
     max_frames: int = 16  # full frames accumulated on a still scene
     playback_fps: float = 15.0  # the most frames per second a sequence plays at
+    tile_s: float = 0.05  # a full frame's tiles take about this long (s): the most an edit waits for the render thread
+    first_tile_rows: int = 16  # rows of a tile until a full frame has been timed
 
 
 def preview_capture(capture, scale: int):
@@ -112,6 +115,7 @@ class Session:
             self._fused = fuse(self.scene)[0]
             surface = self._fused.surface(self.scene.capture)[0]
         self.full_renderer = Renderer(self.scene, surface=surface)
+        self.full_renderer.tiling = Tiling(self.settings.first_tile_rows, self._before_tile)
         self.exposure = float(self.full_renderer.exposure)
         small = replace(preview_capture(self.scene.capture, self.settings.preview_scale), exposure=self.exposure)
         self.preview_renderer = Renderer(replace(self.scene, capture=small, objects=[replace(o) for o in self._parsed]))
@@ -288,6 +292,15 @@ class Session:
 
     # ---- the render thread: the scheduler's worker ------------------------------------------
 
+    def _before_tile(self) -> None:
+        if self.scheduler.urgent():
+            raise Interrupted
+
+    def _fit_tiles(self, frame) -> None:
+        """Rows per tile for the next full frames, from this one's trace time."""
+        rows_s = frame.timings_s["trace"] / self.full_renderer.realmap.height
+        self.full_renderer.tiling.rows = max(4, int(self.settings.tile_s / max(rows_s, 1e-9)))
+
     def preview(self, edit_id: int) -> FrameRecord:
         settings = self.settings
         frame = self.preview_renderer.render(
@@ -300,6 +313,7 @@ class Session:
             self._make_exact()
         self._sync_full_capture()
         frame = self.full_renderer.render(seed=self.scene.trace.seed, filtered=True)
+        self._fit_tiles(frame)
         self._acc, self._acc_key = Accumulator(), (edit_id, self.frame_index)
         self._acc.add(frame.buffers)
         return self._record(frame, edit_id, "full")
@@ -311,6 +325,7 @@ class Session:
 
     def accumulate(self, edit_id: int) -> FrameRecord | None:
         frame = self.full_renderer.render(seed=self.scene.trace.seed + self._acc.n, filtered=False)
+        self._fit_tiles(frame)
         if self.scheduler.stale(edit_id):
             return None
         self._acc.add(frame.buffers)

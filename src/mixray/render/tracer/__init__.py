@@ -8,6 +8,7 @@ lines 13-41 (``secondary``), then block reductions per pixel for line 43
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import drjit as dr
@@ -21,7 +22,7 @@ from .primary import FOOTPRINT_SAMPLES, PrimaryHits, expected_lobe_radiance, foo
 from .sampling import TraceSettings
 from .secondary import LaneEstimates, trace_secondary
 
-__all__ = ["FOOTPRINT_SAMPLES", "LaneEstimates", "PrimaryHits", "TraceScene", "TraceSettings", "trace"]
+__all__ = ["FOOTPRINT_SAMPLES", "LaneEstimates", "PrimaryHits", "TraceScene", "TraceSettings", "Tiling", "trace"]
 
 
 @dataclass
@@ -47,22 +48,39 @@ class TraceScene:
 MAX_WAVEFRONT_LANES = 1 << 23  # secondary lanes traced at once: a 640 x 480 frame at 16 spp is 4.9 M
 
 
-def trace(scene: TraceScene, settings: TraceSettings, profile: dict | None = None, pixels=None) -> Buffers:
+@dataclass
+class Tiling:
+    """How a frame is traced in tiles of whole rows: ``rows`` per tile (rounded down to a
+    multiple of 4, the strata's tile; None: the most that ``MAX_WAVEFRONT_LANES`` allows,
+    one tile where the frame fits) and ``before_tile``, called before each tile, which may
+    raise to abandon the frame (an interactive session's newer edit)."""
+
+    rows: int | None = None
+    before_tile: Callable[[], None] | None = None
+
+
+def trace(
+    scene: TraceScene, settings: TraceSettings, profile: dict | None = None, pixels=None, tiling: Tiling | None = None
+) -> Buffers:
     """Run Algorithm 1 over ``pixels`` (row-major indices, sorted NumPy; None: the whole
     frame): the per-pixel buffers of the whole frame, as Dr.Jit arrays, the untraced pixels
-    holding ``buffers.untraced`` values. Frames whose wavefront would exceed
-    ``MAX_WAVEFRONT_LANES`` are traced in tiles of whole rows, a multiple of 4 (the strata's
-    tile) high; a pixel's samples do not depend on which others are traced, so the result
-    is the same. ``profile``: where given, each part's wall time (s) is added to it."""
+    holding ``buffers.untraced`` values. The frame is traced in tiles of whole rows as
+    ``tiling`` says (by default only where its wavefront would exceed
+    ``MAX_WAVEFRONT_LANES``); a pixel's samples do not depend on which others are traced,
+    so the result is the same. ``profile``: where given, each part's wall time (s) is added to it."""
+    tiling = tiling or Tiling()
     width, n_pixels = scene.realmap.width, scene.realmap.width * scene.realmap.height
     ids = np.arange(n_pixels, dtype=np.uint32) if pixels is None else np.asarray(pixels, np.uint32)
     per_pixel = settings.aa * settings.secondary
-    if pixels is None and n_pixels * per_pixel <= MAX_WAVEFRONT_LANES:
+    if pixels is None and tiling == Tiling() and n_pixels * per_pixel <= MAX_WAVEFRONT_LANES:
         return trace_pixels(scene, settings, dr.arange(mi.UInt32, n_pixels), ids, profile)
-    rows = max(4, MAX_WAVEFRONT_LANES // (width * per_pixel) // 4 * 4)
+    most_rows = MAX_WAVEFRONT_LANES // (width * per_pixel)
+    rows = max(4, min(most_rows, tiling.rows or most_rows) // 4 * 4)
     tile_of = ids // (rows * width)
     frame = None
     for tile in np.unique(tile_of):
+        if tiling.before_tile is not None:
+            tiling.before_tile()
         chunk = ids[tile_of == tile]
         lanes = mi.UInt32(chunk)
         frame = scatter_to_frame(trace_pixels(scene, settings, lanes, chunk, profile), lanes, n_pixels, frame)
