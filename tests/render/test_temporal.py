@@ -1,6 +1,7 @@
 """The temporal stage (render.temporal) and the filter's narrowing rule
 (render.filtering.accumulation): reprojection against analytic shifts, rejection, the
-blend's sample count, the gradient reset, the glossy term, and the rule itself."""
+blend's sample count, the gradient reset, the glossy kind's history and its cap, and the
+rule itself."""
 
 from __future__ import annotations
 
@@ -146,22 +147,75 @@ def test_a_change_of_light_resets_the_history_and_noise_alone_does_not():
             assert np.mean(spp["E_dir_r"][inner] < 16 * 2) < 0.01
 
 
-def test_the_glossy_term_and_moved_objects_keep_no_history():
-    """L_glossy is the frame's own every frame (view-dependent: rejected); an object whose
-    placement changed loses its pixels' history, one that stayed keeps it."""
+def glossy_frame(x_m: float, rng, ids, lobe_scale: float, exponent: float = 99.0):
+    """``wall_frame`` whose virtual pixels are glossy (Phong ``exponent``): the lobe's
+    noise-free expectation L_glossy_expected = ``lobe_scale`` (it changes with the view),
+    L_glossy_free its noisy estimate, a noisy scene part of 0.1 and L_glossy = 0.6 of the
+    free lobe plus the scene part."""
+    b, view = wall_frame(x_m, rng, object_id=ids)
+    virt = (ids > 0)[..., None].astype(np.float32)
+    expected = np.full((H, W, 3), lobe_scale, np.float32) * virt
+
+    def noisy(x):
+        return (x * (1 + 0.2 * rng.standard_normal((H, W, 3)))).astype(np.float32)
+
+    free, scene = noisy(expected), noisy(0.1 * virt)
+    b = replace(
+        b,
+        L_glossy_expected=expected,
+        L_glossy_free=free,
+        L_glossy_scene=scene,
+        L_glossy=(0.6 * free + scene).astype(np.float32),
+        phong_exponent=(ids > 0).astype(np.float32) * exponent,
+    )
+    return b, view
+
+
+def test_glossy_history_blends_the_term_with_its_expectation():
+    """A still camera (no turn, no cap) and the lobe's expectation changing every frame (1,
+    2, 4): L_glossy, its parts and L_glossy_expected are each the mean of the three frames
+    (the control variate F(L_free) - E[L_free] stays consistent), 3 x 16 samples per
+    pixel, one array for all four; real pixels keep their own."""
     rng = np.random.default_rng(5)
     ids = np.zeros((H, W), np.uint32)
     ids[10:20, 10:20] = 1
     acc = TemporalAccumulator(TemporalSettings(gradient_keep=1e9, gradient_reset=2e9))
-    still = [np.eye(4)]
+    frames = [glossy_frame(0.0, rng, ids, scale) for scale in (1.0, 2.0, 4.0)]
+    for b, view in frames:
+        out, spp = acc(b, view, 16, [np.eye(4)])
+    block = (slice(10, 20), slice(10, 20))
+    for name in ("L_glossy", "L_glossy_free", "L_glossy_scene", "L_glossy_expected"):
+        mean = np.mean([getattr(b, name)[block] for b, _ in frames], axis=0)
+        np.testing.assert_allclose(getattr(out, name)[block], mean, rtol=1e-5, err_msg=name)
+        assert spp[name] is spp["L_glossy"]
+    np.testing.assert_allclose(spp["L_glossy"][block], 3 * 16, rtol=1e-5)
+    real = np.ones((H, W), bool)
+    real[block] = False
+    np.testing.assert_array_equal(out.L_glossy[real], frames[-1][0].L_glossy[real])
+
+
+def test_glossy_history_is_capped_by_the_view_turn_and_moved_objects_keep_none():
+    """A camera moving 5 cm a frame at 2 m turns the view of the centre by 0.025 rad: with a
+    Phong exponent of 99 (lobe width 0.1 rad) and ``lobe_lag`` 0.5 the glossy history is
+    capped at 2 frames, whose exponential mean counts (2 - 1/2) / (1/2) = 3 frames: 48
+    samples, while the diffuse virtual buffers grow to 6 x 16. An object that moved keeps no
+    history of either."""
+    rng = np.random.default_rng(6)
+    ids = np.zeros((H, W), np.uint32)
+    ids[10:20, 22:32] = 1  # 17:27 in the last frame, around the optical axis (column 19.5)
+    acc = TemporalAccumulator(TemporalSettings(gradient_keep=1e9, gradient_reset=2e9, lobe_lag=0.5))
+    for k in range(6):
+        b, view = glossy_frame(0.05 * k, rng, np.roll(ids, -k, axis=1), 1.0)  # the object still in the world
+        out, spp = acc(b, view, 16, [np.eye(4)])
+    centre = (slice(14, 16), slice(19, 21))  # 0.0125 rad off the axis: the turn is 0.025 rad to 2e-4
+    np.testing.assert_allclose(spp["L_glossy"][centre], 48, rtol=0.01)
+    np.testing.assert_allclose(spp["E_dir_v"][centre], 6 * 16, rtol=1e-4)
     moved = np.eye(4)
     moved[0, 3] = 0.1
-    for placements, expect in ((still, None), (still, 32), (still, 48), ([moved], 16)):
-        b, view = wall_frame(0.0, rng, object_id=ids)
-        out, spp = acc(b, view, 16, placements)
-        np.testing.assert_array_equal(out.L_glossy, b.L_glossy)
-        if expect:
-            np.testing.assert_allclose(spp["E_dir_v"][12:18, 12:18], expect, rtol=1e-5)
+    b, view = glossy_frame(0.05 * 5, rng, np.roll(ids, -5, axis=1), 1.0)
+    out, spp = acc(b, view, 16, [moved])
+    np.testing.assert_allclose(spp["L_glossy"][centre], 16, rtol=1e-6)
+    np.testing.assert_allclose(spp["E_dir_v"][centre], 16, rtol=1e-6)
 
 
 def test_a_moved_object_resets_the_real_pixels_it_changes_and_no_others():

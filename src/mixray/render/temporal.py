@@ -3,15 +3,16 @@ sequence, between the tracer and the filter (as SVGF / A-SVGF, for mixray's buff
 
 The real world is static and the virtual objects are placed in world space with known
 camera poses, so a pixel's earlier samples are found by reprojection: the surface it sees
-(its kind's ``position_*`` depth at the pixel centre, world metres) is projected into the previous camera and the
-history read there bilinearly, each of the four taps kept only where the previous frame saw
+(its kind's ``position_*`` depth at the pixel centre, world metres) is projected into the
+previous camera and the history read there bilinearly, each of the four taps kept only where the previous frame saw
 the same kind of surface (real: it held real samples; virtual: the same ``object_id``) at
 the projected depth (relative ``depth_tolerance``) with a normal within ``normal_angle_deg``.
 Pixels with no tap left (disocclusions, the image border) start afresh: the spatial filter
 alone.
 
 Per kind (real: E_dir_r, E_dir_rv, E_ind_r, E_ind_rv and their sun parts; virtual: E_dir_v,
-E_ind_v, E_sun_v) one history, one alpha and one rejection: E_r and E_rv share them, so the
+E_ind_v, E_sun_v and the albedo k_V, whose texture a frame samples at few primary positions;
+glossy: below) one history, one alpha and one rejection: E_r and E_rv share them, so the
 matte E_rv / E_r keeps the correlation of its shared samples. The blend is
 history' = (1 - alpha) history + alpha current with alpha = max(1 / L, 1 / max_history), L
 the history length in frames (a cumulative mean up to max_history frames, then an
@@ -24,9 +25,13 @@ shortened in proportion. A virtual object whose placement changed since the prev
 loses its pixels' history outright, and so do the real pixels it changes in this frame or
 the last (its shadow and bounce light, ``_object_influence``).
 
-The view-dependent glossy term (L_glossy and its parts) is not accumulated: its history is
-rejected every frame (a reflection moves with the camera, not with the surface), so it is
-filtered from the frame's own samples.
+The view-dependent glossy term is a third kind (virtual pixels of glossy materials):
+L_glossy, its parts and L_glossy_expected, blended as they are, with a history capped where
+the view turns against the lobe. The reflected direction turns with the view direction by
+the same angle d_theta per frame, a history held at alpha = 1 / L lags about L frames, and
+the lobe expectation changes by about n theta d_theta across a Phong lobe of exponent n, so
+the history may lag by ``lobe_lag`` lobe widths: L <= ``lobe_lag`` x theta_lobe / d_theta,
+theta_lobe = 1 / sqrt(n + 1) rad (docs/method/temporal.md has the measurements behind it).
 
 Out: the accumulated buffers and, per accumulated buffer, the effective samples per pixel
 1 / sum_i (w_i^2 / n_i) (w_i the blend's weight of frame i, n_i that frame's samples of the
@@ -43,10 +48,19 @@ import numpy as np
 from .camera import backproject
 from .environment import LUMINANCE
 
-REAL_BUFFERS = ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv", "E_sun_r", "E_sun_rv")
-VIRTUAL_BUFFERS = ("E_dir_v", "E_ind_v", "E_sun_v")
+KIND_BUFFERS = {
+    "real": ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv", "E_sun_r", "E_sun_rv"),
+    "virtual": ("E_dir_v", "E_ind_v", "E_sun_v", "k_V"),
+    # L_glossy's parts and its control variate's expectation blend alike: the filter's
+    # F(L) - beta (F(L_free) - E[L_free]) stays consistent.
+    "glossy": ("L_glossy", "L_glossy_free", "L_glossy_scene", "L_glossy_expected"),
+}
 # The sums whose local means the gradient test compares, per kind.
-GRADIENT_SUMS = {"real": (("E_dir_rv", "E_ind_rv"), ("E_dir_r", "E_ind_r")), "virtual": (("E_dir_v", "E_ind_v"),)}
+GRADIENT_SUMS = {
+    "real": (("E_dir_rv", "E_ind_rv"), ("E_dir_r", "E_ind_r")),
+    "virtual": (("E_dir_v", "E_ind_v"),),
+    "glossy": (("L_glossy",),),
+}
 _NO_KEY = -1  # a pixel that holds no sample of the kind
 _MOVED_KEY = -2  # a virtual pixel of an object that moved: matches nothing
 
@@ -60,6 +74,7 @@ class TemporalSettings:
     gradient_keep: float = 2.0  # standard deviations below which the history is kept whole
     gradient_reset: float = 4.0  # and above which it is dropped
     relative_floor: float = 0.02  # the test's noise floor, relative to the local mean (noise-free buffers)
+    lobe_lag: float = 0.05  # a glossy history lags the view by at most this many Phong lobe widths
 
 
 @dataclass
@@ -112,6 +127,15 @@ def _object_influence(buffers, reach_px: int = 2) -> np.ndarray:
 def _weighted_sum(x: np.ndarray, cols: list, weights) -> np.ndarray:
     """sum_k weights[k] x[..., cols[k]] (per component, as camera_points)."""
     return sum(x[..., c] * np.float32(wt) for c, wt in zip(cols, weights))
+
+
+def _view_turn_rad(points_world: np.ndarray, view: View, prev_view: View) -> np.ndarray:
+    """Per point (... x 3, m), the angle (rad) between the directions to it from the two
+    views' camera centres: how far a reflection seen there turns between the frames."""
+    a = points_world - np.asarray(view.cam_to_world, np.float32)[:3, 3]
+    b = points_world - np.asarray(prev_view.cam_to_world, np.float32)[:3, 3]
+    cos = np.sum(a * b, axis=-1) / np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
+    return np.arccos(np.clip(cos, -1.0, 1.0))
 
 
 def warp(prev: Geometry, prev_view: View, images: np.ndarray, points_world: np.ndarray, cur: Geometry, settings):
@@ -175,6 +199,22 @@ class _KindHistory:
     influence: np.ndarray  # H x W bool, the pixels the virtual objects changed (``_object_influence``)
 
 
+@dataclass
+class _KindFrame:
+    """One kind's share of a frame, as the blend takes it: its buffers ``names`` side by
+    side in ``current`` (H x W x 3k), its ``samples`` per pixel (0: none of the kind),
+    ``geometries`` (its surface, the same keyed as the previous frame's objects stood, its
+    world points in m), the pixels the objects change (``influence``) and the most frames of
+    history a pixel may hold (``cap``, None: ``max_history``)."""
+
+    names: list
+    current: np.ndarray
+    samples: np.ndarray
+    geometries: tuple
+    influence: np.ndarray
+    cap: np.ndarray | None = None
+
+
 class TemporalAccumulator:
     """The temporal stage's state across the frames of one sequence: feed it each frame's
     tracer buffers in order (``__call__``); ``reset`` starts afresh (a cut)."""
@@ -199,30 +239,48 @@ class TemporalAccumulator:
             if i >= len(self.placements) or not np.allclose(p, self.placements[i], atol=1e-9)
         ]
         out, spp = {}, {}
-        m = buffers.M
-        for kind, names, holds in (
-            ("real", REAL_BUFFERS, m > 0),
-            ("virtual", VIRTUAL_BUFFERS, m < 1),
-        ):
-            names = [k for k in names if getattr(buffers, k) is not None]
-            samples = np.where(holds, (m if kind == "real" else 1 - m) * spp_frame, 0.0).astype(np.float32)
-            geometry, lookup, points = self._geometry(buffers, view, kind, holds, moved)
-            current = np.concatenate([getattr(buffers, k) for k in names], axis=-1).astype(np.float32)
-            influence = _object_influence(buffers) if kind == "real" else np.zeros(holds.shape, bool)
-            state = self._blend(kind, names, current, samples, (geometry, lookup, points), influence, bool(moved))
+        for kind in KIND_BUFFERS:
+            frame = self._kind_frame(buffers, view, kind, spp_frame, moved)
+            if frame is None:
+                continue
+            state = self._blend(kind, frame, bool(moved))
             self.kinds[kind] = state
             # One array per kind: its buffers share a kernel in the filter where they shared one before.
+            holds = frame.samples > 0
             kind_spp = np.where(holds, 1.0 / np.maximum(state.q, 1e-12), float(spp_frame)).astype(np.float32)
-            for j, k in enumerate(names):
+            for j, k in enumerate(frame.names):
                 out[k] = state.values[..., 3 * j : 3 * j + 3]
                 spp[k] = kind_spp
         self.view, self.placements = view, placements
         return replace(buffers, **out), spp
 
+    def _kind_frame(self, buffers, view: View, kind: str, spp_frame: int, moved: list) -> _KindFrame | None:
+        """The kind's share of this frame (None: the frame holds none of it)."""
+        m = buffers.M
+        names = [k for k in KIND_BUFFERS[kind] if getattr(buffers, k) is not None]
+        if kind == "glossy":
+            if len(names) < len(KIND_BUFFERS["glossy"]) or buffers.phong_exponent is None:
+                return None
+            holds = (m < 1) & (buffers.phong_exponent > 0)
+            if not holds.any():
+                return None
+        else:
+            holds = m > 0 if kind == "real" else m < 1
+        samples = np.where(holds, (m if kind == "real" else 1 - m) * spp_frame, 0.0).astype(np.float32)
+        current = np.concatenate([getattr(buffers, k) for k in names], axis=-1).astype(np.float32)
+        influence = _object_influence(buffers) if kind == "real" else np.zeros(holds.shape, bool)
+        geometries = self._geometry(buffers, view, kind, holds, moved)
+        cap = None
+        if kind == "glossy" and self.view is not None:
+            turn = _view_turn_rad(geometries[2], view, self.view)
+            lobe = 1.0 / np.sqrt(np.maximum(buffers.phong_exponent, 0.0) + 1.0)
+            cap = np.clip(self.settings.lobe_lag * lobe / np.maximum(turn, 1e-9), 1.0, self.settings.max_history)
+        return _KindFrame(names, current, samples, geometries, influence, cap)
+
     def _geometry(self, buffers, view: View, kind: str, holds: np.ndarray, moved: list):
         """(Geometry in ``view``, the same with the pixels of the objects ``moved`` (their ids)
         keyed to match nothing, world points) of the kind's surface in this frame."""
-        suffix = "r" if kind == "real" else "v"
+        suffix = "r" if kind == "real" else "v"  # the glossy kind is on the virtual surfaces
         ids = np.zeros(holds.shape, np.int32) if kind == "real" else buffers.object_id.astype(np.int32)
         key = np.where(holds, ids, _NO_KEY).astype(np.int32)
         z, points = pixel_centre_points(getattr(buffers, f"position_{suffix}"), view)
@@ -230,12 +288,11 @@ class TemporalAccumulator:
         lookup = replace(geometry, key=np.where(np.isin(ids, moved) & holds, _MOVED_KEY, key).astype(np.int32))
         return geometry, lookup, points
 
-    def _blend(self, kind, names, current, samples, geometries: tuple, influence, moved: bool) -> _KindHistory:
-        """The kind's history after this frame; ``geometries``: (the frame's surface, the same
-        where the objects were in the previous frame, its world points (m)); ``influence``:
-        the pixels the objects change this frame; ``moved``: whether an object moved (then
+    def _blend(self, kind: str, frame: _KindFrame, moved: bool) -> _KindHistory:
+        """The kind's history after this ``frame``; ``moved``: whether an object moved (then
         the pixels it changed in either frame start afresh: its shadow and bounce light)."""
-        geometry, lookup, points = geometries
+        (geometry, lookup, points), current, samples = frame.geometries, frame.current, frame.samples
+        influence = frame.influence
         s = self.settings
         holds = samples > 0
         prev = self.kinds.get(kind)
@@ -251,8 +308,10 @@ class TemporalAccumulator:
             valid &= holds & (length > 0)
             if moved:
                 valid &= ~(influence | (warped[..., -1] > 0))
-        drop = self._gradient(kind, names, current, hist, valid, length)
+        drop = self._gradient(kind, frame.names, current, hist, valid, length)
         length = np.where(valid, 1.0 + (1.0 - drop) * length, 1.0)
+        if frame.cap is not None:
+            length = np.minimum(length, frame.cap)
         alpha = np.maximum(1.0 / length, 1.0 / s.max_history)
         values = hist + alpha[..., None] * (current - hist)
         q = np.square(1 - alpha) * q + np.square(alpha) / np.maximum(samples, 1e-6)
