@@ -41,6 +41,7 @@ kind in the pixel), which the filter narrows with (``filtering.accumulation``).
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -153,28 +154,37 @@ def warp(prev: Geometry, prev_view: View, images: np.ndarray, points_world: np.n
     z = p[:, 2]
     zs = np.where(z > 1e-6, z, 1.0)
     u, v = prev_view.intrinsics.project(p[:, 0], p[:, 1], zs)
-    u0, v0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
-    fu, fv = (u - u0).astype(np.float32)[:, None], (v - v0).astype(np.float32)[:, None]
-    du, dv = np.array([0, 1, 0, 1]), np.array([0, 0, 1, 1])
-    uu, vv = u0[:, None] + du, v0[:, None] + dv
-    taps = np.where(du, fu, 1 - fu) * np.where(dv, fv, 1 - fv)
-    inside = (z > 1e-6)[:, None] & (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
-    idx = np.where(inside, vv * w + uu, 0)
+    u0, v0 = np.floor(u), np.floor(v)
+    fu, fv = (u - u0).astype(np.float32), (v - v0).astype(np.float32)
+    u0, v0 = u0.astype(np.int64), v0.astype(np.int64)
+    # One gather a tap of the previous surface: camera z, key, normal side by side.
+    prev_surface = np.concatenate([prev.z[..., None], prev.key[..., None], prev.normal], axis=-1, dtype=np.float32)
+    prev_surface = prev_surface.reshape(-1, 5)
+    key = cur.key.ravel()[act].astype(np.float32)
     normal = cur.normal.reshape(-1, 3)[act]
-    ok = (
-        inside
-        & (prev.key.ravel()[idx] == cur.key.ravel()[act][:, None])
-        & (np.abs(prev.z.ravel()[idx] - z[:, None]) <= settings.depth_tolerance * zs[:, None])
-        & (
-            np.einsum("nkc,nc->nk", np.take(prev.normal.reshape(-1, 3), idx, axis=0), normal)
-            >= math.cos(math.radians(settings.normal_angle_deg))
+    cos_min = np.float32(math.cos(math.radians(settings.normal_angle_deg)))
+    tolerance = (settings.depth_tolerance * zs).astype(np.float32)
+    front = z > 1e-6
+    index, taps = [], []
+    for du, dv in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        uu, vv = u0 + du, v0 + dv
+        inside = front & (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
+        i = np.where(inside, vv * w + uu, 0)
+        s = prev_surface[i]
+        ok = (
+            inside
+            & (s[:, 1] == key)
+            & (np.abs(s[:, 0] - z) <= tolerance)
+            & (s[:, 2] * normal[:, 0] + s[:, 3] * normal[:, 1] + s[:, 4] * normal[:, 2] >= cos_min)
         )
-    )
-    taps = np.where(ok, taps, 0.0).astype(np.float32)
-    total = taps.sum(axis=1)
+        index.append(i)
+        taps.append(np.where(ok, (fu if du else 1 - fu) * (fv if dv else 1 - fv), np.float32(0)))
+    total = taps[0] + taps[1] + taps[2] + taps[3]
     good = total > 1e-3
-    weights = taps[good] / total[good, None]
-    out[act[good]] = np.einsum("nk,nkc->nc", weights, np.take(images.reshape(h * w, -1), idx[good], axis=0))
+    flat = images.reshape(h * w, -1)
+    inv_total = 1.0 / total[good]
+    warped = sum((t[good] * inv_total)[:, None] * flat[i[good]] for i, t in zip(index, taps))
+    out[act[good]] = warped
     valid[act[good]] = True
     return out.reshape(images.shape), valid.reshape(h, w)
 
@@ -238,12 +248,20 @@ class TemporalAccumulator:
             for i, p in enumerate(placements)
             if i >= len(self.placements) or not np.allclose(p, self.placements[i], atol=1e-9)
         ]
+        # The virtual and glossy kinds share their surface's pixel-centre points.
+        centres = {suffix: pixel_centre_points(getattr(buffers, f"position_{suffix}"), view) for suffix in "rv"}
+
+        def kind_state(kind: str):
+            frame = self._kind_frame(buffers, view, kind, spp_frame, moved, centres)
+            return kind, frame, None if frame is None else self._blend(kind, frame, bool(moved))
+
+        # The kinds are independent NumPy / OpenCV work, which releases the GIL: two threads.
+        with ThreadPoolExecutor(2) as pool:
+            results = list(pool.map(kind_state, KIND_BUFFERS))
         out, spp = {}, {}
-        for kind in KIND_BUFFERS:
-            frame = self._kind_frame(buffers, view, kind, spp_frame, moved)
+        for kind, frame, state in results:
             if frame is None:
                 continue
-            state = self._blend(kind, frame, bool(moved))
             self.kinds[kind] = state
             # One array per kind: its buffers share a kernel in the filter where they shared one before.
             holds = frame.samples > 0
@@ -254,8 +272,9 @@ class TemporalAccumulator:
         self.view, self.placements = view, placements
         return replace(buffers, **out), spp
 
-    def _kind_frame(self, buffers, view: View, kind: str, spp_frame: int, moved: list) -> _KindFrame | None:
-        """The kind's share of this frame (None: the frame holds none of it)."""
+    def _kind_frame(self, buffers, view: View, kind: str, spp_frame: int, moved: list, centres) -> _KindFrame | None:
+        """The kind's share of this frame (None: the frame holds none of it); ``centres``:
+        suffix ("r" / "v") -> ``pixel_centre_points`` of that surface."""
         m = buffers.M
         names = [k for k in KIND_BUFFERS[kind] if getattr(buffers, k) is not None]
         if kind == "glossy":
@@ -269,21 +288,22 @@ class TemporalAccumulator:
         samples = np.where(holds, (m if kind == "real" else 1 - m) * spp_frame, 0.0).astype(np.float32)
         current = np.concatenate([getattr(buffers, k) for k in names], axis=-1).astype(np.float32)
         influence = _object_influence(buffers) if kind == "real" else np.zeros(holds.shape, bool)
-        geometries = self._geometry(buffers, view, kind, holds, moved)
+        geometries = self._geometry(buffers, kind, holds, moved, centres)
         cap = None
         if kind == "glossy" and self.view is not None:
-            turn = _view_turn_rad(geometries[2], view, self.view)
-            lobe = 1.0 / np.sqrt(np.maximum(buffers.phong_exponent, 0.0) + 1.0)
-            cap = np.clip(self.settings.lobe_lag * lobe / np.maximum(turn, 1e-9), 1.0, self.settings.max_history)
+            cap = np.full(holds.shape, self.settings.max_history, np.float32)
+            turn = _view_turn_rad(geometries[2][holds], view, self.view)
+            lobe = 1.0 / np.sqrt(np.maximum(buffers.phong_exponent[holds], 0.0) + 1.0)
+            cap[holds] = np.clip(self.settings.lobe_lag * lobe / np.maximum(turn, 1e-9), 1.0, self.settings.max_history)
         return _KindFrame(names, current, samples, geometries, influence, cap)
 
-    def _geometry(self, buffers, view: View, kind: str, holds: np.ndarray, moved: list):
-        """(Geometry in ``view``, the same with the pixels of the objects ``moved`` (their ids)
-        keyed to match nothing, world points) of the kind's surface in this frame."""
+    def _geometry(self, buffers, kind: str, holds: np.ndarray, moved: list, centres: dict):
+        """(Geometry in this frame's view, the same with the pixels of the objects ``moved``
+        (their ids) keyed to match nothing, world points) of the kind's surface."""
         suffix = "r" if kind == "real" else "v"  # the glossy kind is on the virtual surfaces
         ids = np.zeros(holds.shape, np.int32) if kind == "real" else buffers.object_id.astype(np.int32)
         key = np.where(holds, ids, _NO_KEY).astype(np.int32)
-        z, points = pixel_centre_points(getattr(buffers, f"position_{suffix}"), view)
+        z, points = centres[suffix]
         geometry = Geometry(z, getattr(buffers, f"normal_{suffix}").astype(np.float32), key)
         lookup = replace(geometry, key=np.where(np.isin(ids, moved) & holds, _MOVED_KEY, key).astype(np.int32))
         return geometry, lookup, points
