@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from types import SimpleNamespace
 
 import mixray  # noqa: F401  (sets up libLLVM before mitsuba loads)
 
@@ -48,15 +47,10 @@ def main(argv: list[str] | None = None) -> int:
     import mitsuba as mi
 
     capture = scene.capture
-    surface = single_frame_surface(capture.depth_m, capture.intrinsics)
-    # What peer_scene reads of a Renderer: the scene and the filled depth of its map.
-    inputs = SimpleNamespace(
-        scene=scene,
-        realmap=SimpleNamespace(
-            depth_filled_m=surface.depth_m, intr=capture.intrinsics, cam_to_world=capture.cam_to_world
-        ),
+    surface = single_frame_surface(capture.depth_m, capture.intrinsics)  # filled and smoothed as mixray's map
+    image = np.array(
+        mi.render(peer_scene(scene, surface.depth_m, spp=args.spp), spp=args.spp, seed=args.seed), np.float32
     )
-    image = np.array(mi.render(peer_scene(inputs, spp=args.spp), spp=args.spp, seed=args.seed), np.float32)
     with atomic_file(args.out) as tmp:
         write_png(tmp, image * (capture.exposure or 1.0))
     return 0

@@ -6,8 +6,9 @@
 
 The table sits between ``<!-- results:begin -->`` and ``<!-- results:end -->``. Its rows
 come from ``docs/eval_filter.json`` (``mixray eval-filter``) and, where they exist,
-``docs/eval.json`` (``mixray eval``) and ``docs/bench.json`` (``mixray bench``); a missing
-file leaves its rows out. Each table is followed by a line naming the command and the file.
+``docs/eval.json`` (``mixray eval``), ``docs/bench.json`` (``mixray bench``),
+``docs/eval_seq.json`` (``mixray eval-seq``) and ``docs/viewer.json`` (``mixray bench
+--viewer``); a missing file leaves its rows out. Each table is followed by a line naming the command and the file.
 Standard library only (Python 3.11).
 """
 
@@ -29,6 +30,8 @@ COMMANDS = {
     "eval.json": "mixray eval --data examples/groundtruth --real-geometry screen,hybrid,hybrid+planes "
     "--json docs/eval.json --report docs/eval",
     "bench.json": "mixray bench --json docs/bench.json --profile --scaling",
+    "eval_seq.json": "mixray eval-seq --json docs/eval_seq.json --video out/eval_seq.mp4 --plots docs",
+    "viewer.json": "mixray bench --viewer --json docs/viewer.json --sequence examples/tum_fr1_360/scene.toml",
 }
 # eval-filter's scenes (variants of the demo); eval's ground-truth scenes keep their names.
 FILTER_SCENES = {"desk": "desk (demo)", "sun": "sun (quarry_01)", "glossy": "glossy Spot"}
@@ -180,6 +183,62 @@ def bench_table(data: dict) -> list[str]:
     return [*rows, "", note]
 
 
+def eval_seq_table(data: dict) -> list[str]:
+    """Per sequence and method: RMSE and temporal error against the converged sequence."""
+    rows = [
+        "| sequence | method | RMSE | temporal error | RMSE vs truth |",
+        "|---|---|---|---|---|",
+    ]
+    for name in ("synthetic", "fr1_360"):
+        for method in ("spatial", "temporal", "oidn"):
+            r = data.get(name, {}).get(method)
+            if r:
+                label = {"spatial": "filter per frame", "temporal": "**temporal + filter**", "oidn": "OIDN per frame"}
+                rows.append(
+                    f"| {name} | {label[method]} | {_num(r['rmse'])} | {_num(r['temporal_error'])} "
+                    f"| {_num(r.get('rmse_truth'))} |"
+                )
+    t = data.get("synthetic", {}).get("temporal", {})
+    note = (
+        "Sequences at 16 spp a frame against a converged mixray sequence (the reference's own noise taken out); "
+        "temporal error: RMSE of frame t less frame t-1 reprojected, less the same for the reference. "
+        f"Synthetic: worst frame {_num(t.get('worst_frame_ratio'))} x per-frame filtering, "
+        f"{t.get('recovery_frames', '-')} frames to recover after the object's jump, temporal stage "
+        f"{_seconds(data.get('temporal_stage_s'))} of a {_seconds(data.get('frame_s_median'))} frame. "
+        f"`{COMMANDS['eval_seq.json']}` → `docs/eval_seq.json`."
+    )
+    return [*rows, "", note]
+
+
+def viewer_table(data: dict) -> list[str]:
+    """The interactive session's latencies, playback rate and memory."""
+    edits, rows = data.get("edits", {}), ["| measure | value |", "|---|---|"]
+    server = edits.get("edit_to_preview_server", {})
+    browser = data.get("browser", {}).get("edit_to_preview_browser", {})
+    if server.get("count"):
+        rows.append(
+            f"| edit -> preview, server p50 / p95 | {_seconds(server['p50_s'])} / {_seconds(server['p95_s'])} |"
+        )
+    if browser.get("count"):
+        rows.append(
+            f"| edit -> preview drawn, Chromium p50 / p95 | {_seconds(browser['p50_s'])} / {_seconds(browser['p95_s'])} |"
+        )
+    if edits.get("full_over_frame") is not None:
+        rows.append(
+            f"| edit -> full 16-spp frame | {_seconds(edits['edit_to_full_median_s'])} "
+            f"({_num(edits['full_over_frame'], 2)} x the frame) |"
+        )
+    if data.get("playback"):
+        rows.append(f"| sequence playback, first pass | {data['playback']['first_pass_fps']:.1f} fps |")
+    memory = edits.get("memory")
+    if memory:
+        rows.append(f"| memory over {memory['seconds']:.0f} s of scripted drags | {memory['growth']:+.1%} |")
+    note = (
+        f"`mixray view` on the demo at 640 x 480 (preview 160 x 120). `{COMMANDS['viewer.json']}` → `docs/viewer.json`."
+    )
+    return [*rows, "", note]
+
+
 def results_block(docs: Path) -> str:
     """The Markdown between the markers (without them)."""
     parts = []
@@ -187,6 +246,8 @@ def results_block(docs: Path) -> str:
         ("eval_filter.json", eval_filter_table),
         ("eval.json", eval_table),
         ("bench.json", bench_table),
+        ("eval_seq.json", eval_seq_table),
+        ("viewer.json", viewer_table),
     ):
         data = _load(docs, name)
         if data is not None:

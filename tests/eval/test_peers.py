@@ -159,3 +159,32 @@ def test_phong_plugin_sampling_is_unbiased(phong):
     d_omega = np.sin(t) * (np.pi / 2 / 1024) * (2 * np.pi / 2048)
     albedo = k_d + k_s * (n + 2) / (2 * np.pi) * np.sum(lobe * np.cos(t) * d_omega)
     assert abs(w.mean() - albedo) < 4 * w.std() / np.sqrt(count), (w.mean(), albedo)
+
+
+def test_peer_scene_shades_the_depth_mesh_with_the_given_albedo():
+    """The one peer builder (eval.peers.peer_scene) on a wall filling the view at 2 m under a
+    uniform environment of radiance 1: a diffuse plane sees the whole upper hemisphere and
+    nothing of itself, so its radiance is exactly its albedo (0.3, 0.5, 0.7), to the noise
+    of the mean of 16 spp over the 38 x 28 inner pixels (0.1 %; the mesh's vertices are the
+    pixel centres, so the outer half pixel sees the sky); with ``objects`` a black sphere in
+    front darkens its pixels, and ``objects=False`` leaves it out."""
+    from mixray.eval.peers import peer_scene
+    from mixray.eval.synthetic import plane_capture
+    from mixray.io.scene_file import Scene
+
+    from ..helpers import sphere
+
+    capture = plane_capture((0, 0, 2.0), (0, 0, -1.0), INTR, W, H)
+    env = make_environment(np.ones((16, 32, 3), np.float32))
+    scene = Scene(capture=capture, environment=env, objects=[sphere((0.0, 0.0, 1.5), 0.2)])
+    albedo = np.broadcast_to(np.array([0.3, 0.5, 0.7], np.float32), (H, W, 3))
+
+    import mitsuba as mi
+
+    bare = np.array(mi.render(peer_scene(scene, capture.depth_m, 16, albedo, objects=False), spp=16, seed=2))
+    inner = bare[1:-1, 1:-1]
+    np.testing.assert_allclose(inner.reshape(-1, 3).mean(0), [0.3, 0.5, 0.7], rtol=2e-3)
+    with_sphere = np.array(mi.render(peer_scene(scene, capture.depth_m, 16, albedo), spp=16, seed=2))
+    centre = with_sphere[H // 2 - 1 : H // 2 + 1, W // 2 - 1 : W // 2 + 1]
+    assert centre.max() < 0.05  # the black sphere (radius 0.2 m at 1.5 m: ~5 px) covers the centre
+    np.testing.assert_allclose(with_sphere[2, 2], bare[2, 2], atol=0.05)

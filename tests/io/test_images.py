@@ -60,3 +60,12 @@ def test_write_json_replaces_the_file_whole(tmp_path):
 
     assert json.loads(path.read_text()) == {"x": 1.5, "n": 3}
     assert os.listdir(tmp_path) == ["r.json"]
+
+
+def test_an_atomic_file_gets_the_modes_a_plain_open_gives(tmp_path):
+    """mkstemp's temporary files are private (0600); the output written through it has the
+    modes of a file made by open() under the same umask (0644 under umask 022)."""
+    write_json(str(tmp_path / "r.json"), {"x": 1})
+    with open(tmp_path / "plain.json", "w") as fh:
+        fh.write("{}")
+    assert os.stat(tmp_path / "r.json").st_mode & 0o777 == os.stat(tmp_path / "plain.json").st_mode & 0o777

@@ -204,7 +204,7 @@ def cold_setup(scene_path, geometry: GeometrySettings, repeats: int) -> float:
 def peer_timings(renderer: Renderer, repeats: int) -> dict:
     """Warm medians (s) of Mitsuba ``path`` at 16 spp on the peer scene, and of the same
     with albedo and normal AOVs followed by OIDN (None without pyoidn, the ``compare`` extra)."""
-    mts = peer_scene(renderer, spp=PEER_SPP)
+    mts = peer_scene(renderer.scene, renderer.realmap.depth_filled_m, spp=PEER_SPP)
     seeds = iter(range(10**6))
 
     def path():

@@ -144,30 +144,36 @@ def material_bsdf(material) -> dict:
     }
 
 
-def depth_mesh(renderer, max_edge_ratio: float = 0.05):
-    """The filled depth map as a Mitsuba triangle mesh (world frame, cut at depth edges:
-    ``realgeometry.depth_mesh_arrays``), its pixel colours as diffuse albedo (L_cam / max, a
-    plausible guess; it only has to cost the same)."""
-    rm = renderer.realmap
-    vertices, faces = depth_mesh_arrays(rm.depth_filled_m, rm.intr, rm.cam_to_world, max_edge_ratio)
-    color = renderer.scene.capture.color.reshape(-1, 3)
-    mesh = mitsuba_mesh("real_world", vertices, faces, vertex_color=color / max(float(color.max()), 1e-6))
+def depth_mesh(capture, depth_filled_m: np.ndarray, albedo: np.ndarray | None = None, max_edge_ratio: float = 0.05):
+    """The filled depth map (H x W, metres) of ``capture`` as a Mitsuba triangle mesh (world
+    frame, cut at depth edges: ``realgeometry.depth_mesh_arrays``), diffuse with ``albedo``
+    per pixel (H x W x 3 in [0, 1]; None: L_cam / max, a plausible guess that only has to
+    cost what a real estimate costs)."""
+    vertices, faces = depth_mesh_arrays(depth_filled_m, capture.intrinsics, capture.cam_to_world, max_edge_ratio)
+    if albedo is None:
+        color = capture.color.reshape(-1, 3)
+        albedo = color / max(float(color.max()), 1e-6)
+    mesh = mitsuba_mesh("real_world", vertices, faces, vertex_color=np.asarray(albedo, np.float32).reshape(-1, 3))
     mesh.set_bsdf(mi.load_dict({"type": "diffuse", "reflectance": {"type": "mesh_attribute", "name": "vertex_color"}}))
     return mesh
 
 
-def peer_scene(renderer, spp: int = 16):
-    """Real mesh + virtual objects + the environment, seen by the capture's pinhole camera."""
-    s = renderer.scene
-    intr, (h, w) = s.capture.intrinsics, s.capture.shape
-    objects = {f"object_{i}_{k}": shape for i, o in enumerate(s.objects) for k, shape in enumerate(load_shapes(o))}
+def peer_scene(
+    scene, depth_filled_m: np.ndarray, spp: int = 16, albedo: np.ndarray | None = None, objects: bool = True
+):
+    """The Mitsuba peer of a scene (``io.scene_file.Scene``) as mixray knows it: the filled
+    depth map as a mesh (``depth_mesh``), the virtual objects (unless ``objects`` is False),
+    the environment, Mitsuba ``path`` at max depth 3, seen by the capture's pinhole camera.
+    The one builder of the peer for ``bench`` (its timings) and ``scripts/peer_render.py``."""
+    intr, (h, w) = scene.capture.intrinsics, scene.capture.shape
+    shapes = {f"object_{i}_{k}": shape for i, o in enumerate(scene.objects) for k, shape in enumerate(load_shapes(o))}
     return mi.load_dict(
         {
             "type": "scene",
             "integrator": {"type": "path", "max_depth": 3},
-            "sensor": mitsuba_sensor(intr, s.capture.cam_to_world, w, h, spp),
-            "env": mitsuba_envmap(s.environment),
-            "real": depth_mesh(renderer),
-            **objects,
+            "sensor": mitsuba_sensor(intr, scene.capture.cam_to_world, w, h, spp),
+            "env": mitsuba_envmap(scene.environment),
+            "real": depth_mesh(scene.capture, depth_filled_m, albedo),
+            **(shapes if objects else {}),
         }
     )

@@ -8,6 +8,9 @@ import shutil
 import tempfile
 from contextlib import contextmanager
 
+_UMASK = os.umask(0o022)  # read once, at import (single-threaded): os.umask can only be read by setting it
+os.umask(_UMASK)
+
 
 @contextmanager
 def atomic_outputs(out_dir: str):
@@ -31,6 +34,7 @@ def atomic_file(path: str):
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=os.path.splitext(path)[1], dir=folder)
     os.close(fd)
+    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes it private; an output gets the modes open() would give
     try:
         yield tmp
         os.replace(tmp, path)
