@@ -10,8 +10,9 @@ Per scene of groundtruth.SCENES (inputs and ground truth in examples/groundtruth
 * metrics against groundtruth.exr: RMSE, relMSE = mean((x - y)^2 / (y^2 + 0.01)), and FLIP
   (``flip-evaluator``, LDR, on sRGB of the images divided by the truth's 99.5th percentile);
 * ``equal_quality_speedup``: the time path tracing needs to reach mixray_filtered16's RMSE,
-  from a power law rmse = a t^b fitted to its convergence curve (1 .. 1024 spp, warm times),
-  over mixray_filtered16's warm frame time; ``extrapolated`` when beyond the curve;
+  from a power law rmse = a t^b fitted to its convergence curve (4 .. 1024 spp, warm times;
+  the fitted time also between measured points), over mixray_filtered16's warm frame time;
+  ``extrapolated`` when beyond the curve;
 * decomposition: filter error = RMSE(filtered16, converged), method error =
   RMSE(converged, truth), and the method error per region (virtual pixels; real pixels the
   virtual objects change (shadows, bounce); real pixels they do not change).
@@ -106,16 +107,15 @@ def path_convergence(mts_scene, truth, max_spp: int, repeats: int) -> tuple[list
 
 
 def time_to_reach(curve: list[dict], target_rmse: float) -> tuple[float, bool]:
-    """Time for path tracing to reach ``target_rmse``: log-log least squares over the curve
-    points above 4 spp (the lowest are dominated by fixed costs); extrapolated flag."""
+    """Time for path tracing to reach ``target_rmse``, from the power law rmse = a t^b
+    fitted (log-log least squares) over the curve points from 4 spp on (the lowest are
+    dominated by fixed costs), also between the measured points; ``extrapolated``: the
+    target lies below the curve's lowest RMSE."""
     pts = [c for c in curve if c["spp"] >= 4] or curve
     lt, le = np.log([c["time_s"] for c in pts]), np.log([c["rmse"] for c in pts])
     b, log_a = np.polyfit(lt, le, 1)
     t = float(np.exp((np.log(target_rmse) - log_a) / b)) if b < 0 else float("inf")
-    reached = [c["time_s"] for c in curve if c["rmse"] <= target_rmse]
-    if reached:
-        return min(reached), False
-    return t, True
+    return t, target_rmse < min(c["rmse"] for c in curve)
 
 
 def occlusion_agreement(renderer: Renderer, gt, buffers: dict, rays_per_pixel: int = 64, seed: int = 5) -> dict:
