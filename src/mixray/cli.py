@@ -292,6 +292,12 @@ def eval_truth(
         "--data",
         help="Folder of the ground-truth scenes (examples/groundtruth in the repository).",
     ),
+    same_input: bool = typer.Option(
+        True,
+        "--same-input/--no-same-input",
+        help="Also run the same-input peer (Debevec differential rendering with Mitsuba on what mixray knows; "
+        "about a minute a scene and peer).",
+    ),
 ):
     """Compare mixray with Mitsuba path tracing (and OIDN) against path-traced ground truth.
 
@@ -324,7 +330,7 @@ def eval_truth(
     results = {}
     bar = tqdm(names, desc="scenes", unit="scene", file=sys.stderr, disable=None)
     for name in bar:
-        results[name] = evaluate(name, folders[name], repeats, max_spp, bar.set_description, modes)
+        results[name] = evaluate(name, folders[name], repeats, max_spp, bar.set_description, modes, same_input)
         plot_scene(name, results[name], str(report))
     machine = f"{os.cpu_count()} CPU cores, Dr.Jit {backend.VARIANTS['cpu']}"
     write_report(results, str(report), machine)

@@ -40,6 +40,8 @@ from ..render.realgeometry import REAL_GEOMETRY_MODES, GeometrySettings
 from ..timing import warm_times
 from . import groundtruth
 from .filter_quality import mean_frames, rmse
+from .peers import oidn
+from .same_input import SameInputPeer, peer_curves, peer_record
 
 METHODS = (
     "mixray_filtered16",
@@ -193,9 +195,11 @@ def evaluate(
     max_spp: int = 1024,
     progress=None,
     modes: list[GeometrySettings] | None = None,
+    same_input: bool = True,
 ) -> dict:
     """The scene's record (module docstring) for the first of ``modes`` (default: the
-    scene's own real-geometry mode), and in ``by_mode`` a summary for each mode."""
+    scene's own real-geometry mode), and in ``by_mode`` a summary for each mode, with the
+    same-input peer's fields (``eval.same_input``) unless ``same_input`` is False."""
     say = progress or (lambda _msg: None)
     scene = load_scene(os.path.join(folder, "scene.toml"))
     t = read_exr(os.path.join(folder, "groundtruth.exr"))
@@ -216,9 +220,7 @@ def evaluate(
     fits = [c for c in curve if c["time_s"] <= t_ours] or curve[:1]
     equal = fits[-1]
     path_img = path_images[equal["spp"]]
-    import pyoidn
-
-    t_oidn, oidn_img = _warm_time(lambda: pyoidn.denoise(np.ascontiguousarray(path_img, np.float32), hdr=True), repeats)
+    t_oidn, oidn_img = _warm_time(lambda: oidn(path_img), repeats)
 
     images = {
         "groundtruth": truth,
@@ -256,9 +258,19 @@ def evaluate(
     }
     # Even a perfect filter leaves the method error: the speed-up it would allow.
     t_method, _ = time_to_reach(curve, rmse(converged, truth))
-    by_mode, occlusions = {}, {}
+    by_mode, occlusions, peers = {}, {}, {}
     for label, (r, run) in runs.items():
         occlusion = occlusions[label] = occlusion_agreement(r, groundtruth.SCENES[name], run["frame"].buffers)
+        peer_fields = {}
+        if same_input:  # one peer per real-world knowledge: the depth mesh, or it and the planes
+            planes = r.real_geometry.planes if r.real_geometry is not None else []
+            key = len(planes) > 0
+            if key not in peers:
+                say(f"{name}: same-input peer ({'depth mesh + planes' if key else 'depth mesh'})")
+                peer = SameInputPeer.of(r.scene, r.realmap.depth_filled_m, run["converged_buf"], r.exposure, planes)
+                peers[key] = peer_curves(peer)
+            filter_error = rmse(run["frame"].composite, run["converged"])
+            peer_fields = peer_record(peers[key], truth, filter_error, run["t_ours"])
         by_mode[label] = {
             "real_geometry": r.scene.geometry.mode,
             "extend_planes": r.scene.geometry.extend_planes,
@@ -269,6 +281,7 @@ def evaluate(
             "false_occluders": occlusion["false_occluders"],
             "frame_s_median": run["t_ours"],
             "equal_quality_speedup": time_to_reach(curve, rmse(run["frame"].composite, truth))[0] / run["t_ours"],
+            **peer_fields,
         }
     return {
         "methods": methods,

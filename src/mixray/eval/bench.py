@@ -32,7 +32,7 @@ from ..render.virtual import Placement
 from ..timing import stage_timer, warm_times
 from .bench_process import command_timings
 from .bench_scaling import peak_memory_1080p, scaling
-from .peers import peer_scene
+from .peers import oidn, peer_scene, render_with_aovs
 
 # The real-geometry modes the bench compares: the default, and the depth mesh with
 # extended planes (the beyond-screen issue's best mode on the eval scenes).
@@ -212,18 +212,13 @@ def peer_timings(renderer: Renderer, repeats: int) -> dict:
 
     out = {"peer_path16_s": statistics.median(warm_times(path, repeats)[0])}
     try:
-        import pyoidn
+        import pyoidn  # noqa: F401
     except ImportError:
         out["peer_path16_oidn_s"] = None
         return out
-    aov = mi.load_dict(
-        {"type": "aov", "aovs": "albedo:albedo,nn:sh_normal", "integrator": {"type": "path", "max_depth": 3}}
-    )
 
     def path_oidn():
-        image = mi.render(mts, integrator=aov, spp=PEER_SPP, seed=next(seeds)).numpy()
-        color, albedo, normal = (image[..., k : k + 3].copy() for k in (0, 3, 6))
-        pyoidn.denoise(color, albedo, normal, hdr=True, clean_aux=True)
+        oidn(*render_with_aovs(mts, PEER_SPP, next(seeds)))
 
     out["peer_path16_oidn_s"] = statistics.median(warm_times(path_oidn, repeats)[0])
     return out

@@ -52,13 +52,13 @@ def mean_frames(renderer: Renderer, seeds, progress=None) -> tuple[np.ndarray, d
 
 
 def oidn_denoise(color: np.ndarray, frame, scene) -> np.ndarray:
-    """OIDN on ``color`` (the unfiltered composite) with albedo and normal auxiliary images."""
-    import pyoidn
+    """OIDN on ``color`` (the unfiltered composite) with albedo and normal auxiliary images
+    from the frame's buffers (the plate on real pixels, k_V on virtual ones)."""
+    from .peers import oidn
 
     m = frame.buffers.M[..., None]
     albedo = np.clip(m * scene.capture.color + (1 - m) * frame.buffers.k_V, 0, 1).astype(np.float32)
-    normal = frame.buffers.normal.astype(np.float32)
-    return pyoidn.denoise(np.ascontiguousarray(color, np.float32), albedo, normal, hdr=True, clean_aux=True)
+    return oidn(color, albedo, frame.buffers.normal)
 
 
 def evaluate_scene(scene, reference_spp: int = 4096, repeats: int = 5, progress=None, seeds=(0,)) -> dict:

@@ -159,14 +159,24 @@ def depth_mesh(capture, depth_filled_m: np.ndarray, albedo: np.ndarray | None = 
 
 
 def peer_scene(
-    scene, depth_filled_m: np.ndarray, spp: int = 16, albedo: np.ndarray | None = None, objects: bool = True
+    scene, depth_filled_m: np.ndarray, spp: int = 16, albedo: np.ndarray | None = None, objects: bool = True, planes=()
 ):
     """The Mitsuba peer of a scene (``io.scene_file.Scene``) as mixray knows it: the filled
     depth map as a mesh (``depth_mesh``), the virtual objects (unless ``objects`` is False),
-    the environment, Mitsuba ``path`` at max depth 3, seen by the capture's pinhole camera.
-    The one builder of the peer for ``bench`` (its timings) and ``scripts/peer_render.py``."""
+    ``planes`` ((``realgeometry.Plane``, RGB albedo) pairs: rectangles, as hybrid mode's
+    extended planes), the environment, Mitsuba ``path`` at max depth 3, seen by the
+    capture's pinhole camera. The one builder of the peer for ``bench`` (its timings),
+    ``eval.same_input`` and ``scripts/peer_render.py``."""
     intr, (h, w) = scene.capture.intrinsics, scene.capture.shape
     shapes = {f"object_{i}_{k}": shape for i, o in enumerate(scene.objects) for k, shape in enumerate(load_shapes(o))}
+    quads = {
+        f"plane_{i}": {
+            "type": "rectangle",
+            "to_world": mi.ScalarTransform4f(plane.to_world().tolist()),
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [float(x) for x in rgb]}},
+        }
+        for i, (plane, rgb) in enumerate(planes)
+    }
     return mi.load_dict(
         {
             "type": "scene",
@@ -174,6 +184,26 @@ def peer_scene(
             "sensor": mitsuba_sensor(intr, scene.capture.cam_to_world, w, h, spp),
             "env": mitsuba_envmap(scene.environment),
             "real": depth_mesh(scene.capture, depth_filled_m, albedo),
+            **quads,
             **(shapes if objects else {}),
         }
     )
+
+
+def render_with_aovs(mts_scene, spp: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(colour, albedo, shading normal), each H x W x 3 float32, of one Mitsuba ``path`` render
+    (max depth 3) with the AOVs OIDN takes as auxiliary images."""
+    aov = mi.load_dict(
+        {"type": "aov", "aovs": "albedo:albedo,nn:sh_normal", "integrator": {"type": "path", "max_depth": 3}}
+    )
+    image = np.array(mi.render(mts_scene, integrator=aov, spp=spp, seed=seed), np.float32)
+    return tuple(np.ascontiguousarray(image[..., k : k + 3]) for k in (0, 3, 6))
+
+
+def oidn(color: np.ndarray, albedo: np.ndarray | None = None, normal: np.ndarray | None = None) -> np.ndarray:
+    """Intel Open Image Denoise on an HDR ``color`` image, with the auxiliary images where given
+    (treated as clean: ``clean_aux``)."""
+    import pyoidn
+
+    aux = [np.ascontiguousarray(x, np.float32) for x in (albedo, normal) if x is not None]
+    return pyoidn.denoise(np.ascontiguousarray(color, np.float32), *aux, hdr=True, clean_aux=bool(aux))
