@@ -386,15 +386,27 @@ def write_report(results: dict, out_dir: str, machine: str) -> str:
         lines += [
             "",
             "| real geometry | RMSE filtered 16 | method error | filter error | missed occluders | false occluders "
-            "| frame (s) | equal-quality speed-up |",
-            "|---|---|---|---|---|---|---|---|",
+            "| frame (s) | vs full path tracing | same-input peer: method error | vs peer | vs peer + OIDN |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for label, m in r["by_mode"].items():
+            peer = (
+                f"{m['peer_method_error_rmse']:.4f} | {m['speedup_vs_peer']:.1f}x | {m['speedup_vs_peer_oidn']:.1f}x"
+                if "speedup_vs_peer" in m
+                else "- | - | -"
+            )
             lines.append(
                 f"| {label} | {m['rmse_filtered16']:.4f} | {m['method_error_rmse']:.4f} | {m['filter_error_rmse']:.4f} "
                 f"| {m['missed_occluders']:.1%} | {m['false_occluders']:.1%} | {m['frame_s_median']:.3f} "
-                f"| {m['equal_quality_speedup']:.1f}x |"
+                f"| {m['equal_quality_speedup']:.1f}x | {peer} |"
             )
+        lines += [
+            "",
+            "vs full path tracing: Mitsuba path on the true scene reaching mixray's RMSE against the truth; "
+            "same-input peer (`eval/same_input.py`): Debevec differential rendering with Mitsuba on what "
+            "mixray knows, each method against its own converged answer (mixray filtered 16 vs converged "
+            "mixray), equal-quality times from fitted power laws.",
+        ]
         occ = r["occlusion_from_virtual_surfaces"]
         if occ["rays"]:
             lines += [
