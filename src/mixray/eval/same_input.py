@@ -15,13 +15,12 @@ from the capture as mixray sees it.
   I_with; a silhouette pixel mixes the two by its real fraction M (the objects' coverage,
   geometry both renderers share). Both renders use the same seed, so their noise where the
   objects change nothing cancels.
-
 * Planes: in hybrid mode with ``extend_planes`` the peer gets mixray's extended planes too,
   each a rectangle with the mean recovered albedo of the pixels on its visible part.
 * Equal quality (``peer_curves``, ``peer_record``), as the paper defines it: each method
-  against its own converged answer. The peer's differential composite at 1 .. 64 spp (and the same through
-  OIDN with the with-objects render's albedo and normal AOVs) against the peer at
-  ``CONVERGED_SPP``; the time it needs to reach mixray's filtered-16 error against
+  against its own converged answer. The peer's differential composite at 1 .. 64 spp (and
+  the same through OIDN with the with-objects render's albedo and normal AOVs) against the
+  peer at ``CONVERGED_SPP``; the time it needs to reach mixray's filtered-16 error against
   converged mixray, from the fitted power law (``accuracy.time_to_reach``), over mixray's
   frame time. The converged peer against the truth is its method error.
 
