@@ -114,15 +114,16 @@ def eval_filter_table(data: dict) -> list[str]:
 def eval_table(data: dict) -> list[str]:
     """Per ground-truth scene and real-geometry mode (``results`` records): mixray against the truth."""
     rows = [
-        "| scene | real geometry | filtered 16 vs truth | method error | missed occluders | false occluders "
-        "| frame time | peer's method error | x same-input peer | x peer + OIDN |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| scene | light | real geometry | filtered 16 vs truth | method error | missed occluders "
+        "| false occluders | frame time | peer's method error | x same-input peer | x peer + OIDN |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in data.get("results", []):
         mode = r["real_geometry"] + ("+planes" if r.get("extend_planes") else "")
         speedups = [r.get("speedup_vs_peer"), r.get("speedup_vs_peer_oidn")]
         rows.append(
-            f"| {r['scene']} | {mode} | {_num(r['rmse_filtered16'])} | {_num(r['method_error_rmse'])} "
+            f"| {r['scene']} | {r.get('protocol', 'distant')} | {mode} | {_num(r['rmse_filtered16'])} "
+            f"| {_num(r['method_error_rmse'])} "
             f"| {r['missed_occluders']:.1%} | {r['false_occluders']:.1%} | {_seconds(r.get('frame_s_median'))} "
             f"| {_num(r.get('peer_method_error_rmse'))} | "
             + " | ".join("-" if x is None else f"{x:.1f}" for x in speedups)
@@ -131,7 +132,8 @@ def eval_table(data: dict) -> list[str]:
     res = {tuple(s["resolution"]) for s in data["scenes"].values() if s.get("resolution")}
     size = ", " + " / ".join(f"{w} x {h}" for w, h in sorted(res)) if res else ""
     note = (
-        f"RMSE against path-traced ground truth (environment units{size}); method error: mixray's converged "
+        f"RMSE against path-traced ground truth (environment units{size}); light: the scene's distant map, "
+        "or a probe path traced at the objects' centre as a user would capture it; method error: mixray's converged "
         "answer against the truth; missed / false occluders: rays from the virtual surfaces that the true "
         "geometry blocks and mixray does not, and the reverse; same-input peer: Debevec differential rendering "
         "with Mitsuba on what mixray knows, its method error against the truth and mixray's speed-up over it "

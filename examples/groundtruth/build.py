@@ -1,8 +1,10 @@
-"""Regenerate the ground-truth inputs (run: python examples/groundtruth/build.py [--spp N]).
+"""Regenerate the ground-truth inputs (run: python examples/groundtruth/build.py [--spp N] [--probe]).
 
 For each scene folder here: color.exr (L_cam: Mitsuba path tracing of the real-only scene,
 max_depth 3), depth.exr (exact z-depth through our pixel centres) and groundtruth.exr
-(Mitsuba path tracing of real + virtual, max_depth 3), at 4096 spp by default; and the
+(Mitsuba path tracing of real + virtual, max_depth 3), at 4096 spp by default; probe.exr
+(the probe protocol's environment map, eval/probe.py: the real-only scene path traced from
+the objects' centre, 512 x 256 at 1024 spp, seeded; ``--probe`` builds only these); and the
 shared unit sphere mesh (sphere.obj, 48 x 24 UV sphere with normals).
 The real geometry is in mixray.groundtruth.SCENES; virtual objects, environment and camera
 in each NAME/scene.toml (whose pose must equal the geometry's camera).
@@ -16,7 +18,8 @@ import numpy as np
 
 import mixray  # noqa: F401  (sets up libLLVM before mitsuba loads)
 from mixray import backend
-from mixray.eval import groundtruth
+from mixray.eval import groundtruth, probe
+from mixray.io.scene_file import load_scene
 from mixray.render.camera import pose_to_matrix
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -44,6 +47,7 @@ def write_sphere(path, nu=48, nv=24):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--spp", type=int, default=4096)
+    parser.add_argument("--probe", action="store_true", help="build only the probe maps (probe.exr)")
     parser.add_argument("scenes", nargs="*", default=list(groundtruth.SCENES))
     args = parser.parse_args()
     backend.use("cpu")
@@ -56,8 +60,12 @@ def main():
             pose = pose_to_matrix(tomllib.load(fh)["capture"]["pose"])
         assert np.allclose(pose, groundtruth.camera_pose(groundtruth.SCENES[name].pitch_deg), atol=1e-6), name
         t0 = time.perf_counter()
-        info = groundtruth.build(name, folder, args.spp)
-        print(f"{name}: {info} in {time.perf_counter() - t0:.0f} s")
+        if not args.probe:
+            info = groundtruth.build(name, folder, args.spp)
+            print(f"{name}: {info} in {time.perf_counter() - t0:.0f} s")
+        t0 = time.perf_counter()
+        path = probe.build_probe(name, folder, load_scene(os.path.join(folder, "scene.toml")))
+        print(f"{name}: {path} in {time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":

@@ -298,6 +298,12 @@ def eval_truth(
         help="Also run the same-input peer (Debevec differential rendering with Mitsuba on what mixray knows; "
         "about a minute a scene and peer).",
     ),
+    probe: bool = typer.Option(
+        True,
+        "--probe/--no-probe",
+        help="Also run the probe protocol: mixray and the same-input peer lit by the map path traced at the "
+        "objects' centre (examples/groundtruth/NAME/probe.exr), the truth unchanged.",
+    ),
 ):
     """Compare mixray with Mitsuba path tracing (and OIDN) against path-traced ground truth.
 
@@ -330,15 +336,18 @@ def eval_truth(
     results = {}
     bar = tqdm(names, desc="scenes", unit="scene", file=sys.stderr, disable=None)
     for name in bar:
-        results[name] = evaluate(name, folders[name], repeats, max_spp, bar.set_description, modes, same_input)
+        results[name] = evaluate(name, folders[name], repeats, max_spp, bar.set_description, modes, same_input, probe)
         plot_scene(name, results[name], str(report))
     machine = f"{os.cpu_count()} CPU cores, Dr.Jit {backend.VARIANTS['cpu']}"
     write_report(results, str(report), machine)
     out = {
         "machine": machine,
-        # One record per scene and real-geometry mode (protocol: the distant environment map).
+        # One record per scene, protocol (the distant environment map, or the probe) and real-geometry mode.
         "results": [
-            {"scene": n, "protocol": "distant", **m} for n, r in results.items() for m in r["by_mode"].values()
+            {"scene": n, "protocol": protocol, **m}
+            for n, r in results.items()
+            for protocol, key in (("distant", "by_mode"), ("probe", "by_mode_probe"))
+            for m in r[key].values()
         ],
         "scenes": {n: {k: v for k, v in r.items() if k != "images"} for n, r in results.items()},
     }

@@ -24,7 +24,7 @@ from __future__ import annotations
 import os
 import statistics
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import drjit as dr
 import mitsuba as mi
@@ -41,6 +41,7 @@ from ..timing import warm_times
 from . import groundtruth
 from .filter_quality import mean_frames, rmse
 from .peers import oidn
+from .probe import PROBE_FILE, probe_environment
 from .same_input import SameInputPeer, peer_curves, peer_record
 
 METHODS = (
@@ -56,7 +57,7 @@ def scene_folder(root: str, name: str) -> str:
     """The folder of ground-truth scene ``name`` under ``root`` (the repository's
     examples/groundtruth), checked for its files before any work starts."""
     folder = os.path.join(root, name)
-    for f in ("scene.toml", "groundtruth.exr", "color.exr", "depth.exr"):
+    for f in ("scene.toml", "groundtruth.exr", "color.exr", "depth.exr", PROBE_FILE):
         if not os.path.isfile(os.path.join(folder, f)):
             raise InputError(
                 os.path.join(folder, f),
@@ -188,6 +189,54 @@ def _mixray_runs(renderer: Renderer, repeats: int) -> dict:
     }
 
 
+@dataclass
+class _RecordContext:
+    """What every per-mode record of a scene reads: the scene's ``name``, its ``truth``
+    image, the full-knowledge peer's convergence ``curve``, the ``occlusions`` per mode
+    label, whether to run the same-input peer, and the progress callback."""
+
+    name: str
+    truth: np.ndarray
+    curve: list
+    occlusions: dict
+    same_input: bool
+    say: object
+
+
+def mode_records(runs: dict, context: _RecordContext) -> dict:
+    """Per mode label of ``runs`` ({label: (Renderer, _mixray_runs)}), its record: mixray
+    against the truth, the occlusion agreement, the equal-quality speed-up over full path
+    tracing and, with ``context.same_input``, the same-input peer's fields (one peer per
+    real-world knowledge: the depth mesh, or it and the planes)."""
+    records, peers, truth = {}, {}, context.truth
+    for label, (r, run) in runs.items():
+        occlusion = context.occlusions[label]
+        peer_fields = {}
+        if context.same_input:
+            planes = r.real_geometry.planes if r.real_geometry is not None else []
+            key = len(planes) > 0
+            if key not in peers:
+                context.say(f"{context.name}: same-input peer ({'depth mesh + planes' if key else 'depth mesh'})")
+                peer = SameInputPeer.of(r.scene, r.realmap.depth_filled_m, run["converged_buf"], r.exposure, planes)
+                peers[key] = peer_curves(peer)
+            filter_error = rmse(run["frame"].composite, run["converged"])
+            peer_fields = peer_record(peers[key], truth, filter_error, run["t_ours"])
+        rmse16 = rmse(run["frame"].composite, truth)
+        records[label] = {
+            "real_geometry": r.scene.geometry.mode,
+            "extend_planes": r.scene.geometry.extend_planes,
+            "rmse_filtered16": rmse16,
+            "method_error_rmse": rmse(run["converged"], truth),
+            "filter_error_rmse": rmse(run["frame"].composite, run["converged"]),
+            "missed_occluders": occlusion["missed_occluders"],
+            "false_occluders": occlusion["false_occluders"],
+            "frame_s_median": run["t_ours"],
+            "equal_quality_speedup": time_to_reach(context.curve, rmse16)[0] / run["t_ours"],
+            **peer_fields,
+        }
+    return records
+
+
 def evaluate(
     name: str,
     folder: str,
@@ -196,10 +245,13 @@ def evaluate(
     progress=None,
     modes: list[GeometrySettings] | None = None,
     same_input: bool = True,
+    probe: bool = True,
 ) -> dict:
     """The scene's record (module docstring) for the first of ``modes`` (default: the
     scene's own real-geometry mode), and in ``by_mode`` a summary for each mode, with the
-    same-input peer's fields (``eval.same_input``) unless ``same_input`` is False."""
+    same-input peer's fields (``eval.same_input``) unless ``same_input`` is False; with
+    ``probe``, ``by_mode_probe`` holds the same for mixray and the same-input peer lit by
+    the scene's probe map (``eval.probe``)."""
     say = progress or (lambda _msg: None)
     scene = load_scene(os.path.join(folder, "scene.toml"))
     t = read_exr(os.path.join(folder, "groundtruth.exr"))
@@ -258,35 +310,26 @@ def evaluate(
     }
     # Even a perfect filter leaves the method error: the speed-up it would allow.
     t_method, _ = time_to_reach(curve, rmse(converged, truth))
-    by_mode, occlusions, peers = {}, {}, {}
-    for label, (r, run) in runs.items():
-        occlusion = occlusions[label] = occlusion_agreement(r, groundtruth.SCENES[name], run["frame"].buffers)
-        peer_fields = {}
-        if same_input:  # one peer per real-world knowledge: the depth mesh, or it and the planes
-            planes = r.real_geometry.planes if r.real_geometry is not None else []
-            key = len(planes) > 0
-            if key not in peers:
-                say(f"{name}: same-input peer ({'depth mesh + planes' if key else 'depth mesh'})")
-                peer = SameInputPeer.of(r.scene, r.realmap.depth_filled_m, run["converged_buf"], r.exposure, planes)
-                peers[key] = peer_curves(peer)
-            filter_error = rmse(run["frame"].composite, run["converged"])
-            peer_fields = peer_record(peers[key], truth, filter_error, run["t_ours"])
-        by_mode[label] = {
-            "real_geometry": r.scene.geometry.mode,
-            "extend_planes": r.scene.geometry.extend_planes,
-            "rmse_filtered16": rmse(run["frame"].composite, truth),
-            "method_error_rmse": rmse(run["converged"], truth),
-            "filter_error_rmse": rmse(run["frame"].composite, run["converged"]),
-            "missed_occluders": occlusion["missed_occluders"],
-            "false_occluders": occlusion["false_occluders"],
-            "frame_s_median": run["t_ours"],
-            "equal_quality_speedup": time_to_reach(curve, rmse(run["frame"].composite, truth))[0] / run["t_ours"],
-            **peer_fields,
-        }
+    occlusions = {
+        label: occlusion_agreement(r, groundtruth.SCENES[name], run["frame"].buffers)
+        for label, (r, run) in runs.items()
+    }
+    context = _RecordContext(name, truth, curve, occlusions, same_input, say)
+    by_mode = mode_records(runs, context)
+    by_mode_probe = {}
+    if probe:  # the same modes lit by the probe map; the truth and the full-knowledge peer's curve unchanged
+        probe_env = probe_environment(folder)
+        probe_runs = {}
+        for geometry in modes:
+            say(f"{name}: probe protocol, mixray 16 and 1024 spp, {mode_label(geometry)}")
+            renderer = Renderer(replace(scene, geometry=geometry, environment=probe_env))
+            probe_runs[mode_label(geometry)] = (renderer, _mixray_runs(renderer, repeats))
+        by_mode_probe = mode_records(probe_runs, context)
     return {
         "methods": methods,
         "real_geometry": mode_label(modes[0]),
         "by_mode": by_mode,
+        "by_mode_probe": by_mode_probe,
         "speedup_if_filter_error_were_zero": t_method / t_ours,
         "occlusion_from_virtual_surfaces": occlusions[mode_label(modes[0])],
         "equal_quality_speedup": t_needed / t_ours,
@@ -350,6 +393,18 @@ def plot_scene(name: str, result: dict, out_dir: str) -> list[str]:
     return [panels, plot]
 
 
+def _mode_row(label: str, m: dict) -> str:
+    """The report's table row of one mode's record."""
+    peer = "- | - | -"
+    if "speedup_vs_peer" in m:
+        peer = f"{m['peer_method_error_rmse']:.4f} | {m['speedup_vs_peer']:.1f}x | {m['speedup_vs_peer_oidn']:.1f}x"
+    return (
+        f"| {label} | {m['rmse_filtered16']:.4f} | {m['method_error_rmse']:.4f} | {m['filter_error_rmse']:.4f} "
+        f"| {m['missed_occluders']:.1%} | {m['false_occluders']:.1%} | {m['frame_s_median']:.3f} "
+        f"| {m['equal_quality_speedup']:.1f}x | {peer} |"
+    )
+
+
 def write_report(results: dict, out_dir: str, machine: str) -> str:
     """report.md: per scene the metrics table, images, error maps and error-vs-time plot."""
     lines = [
@@ -389,19 +444,12 @@ def write_report(results: dict, out_dir: str, machine: str) -> str:
             "| frame (s) | vs full path tracing | same-input peer: method error | vs peer | vs peer + OIDN |",
             "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
-        for label, m in r["by_mode"].items():
-            peer = (
-                f"{m['peer_method_error_rmse']:.4f} | {m['speedup_vs_peer']:.1f}x | {m['speedup_vs_peer_oidn']:.1f}x"
-                if "speedup_vs_peer" in m
-                else "- | - | -"
-            )
-            lines.append(
-                f"| {label} | {m['rmse_filtered16']:.4f} | {m['method_error_rmse']:.4f} | {m['filter_error_rmse']:.4f} "
-                f"| {m['missed_occluders']:.1%} | {m['false_occluders']:.1%} | {m['frame_s_median']:.3f} "
-                f"| {m['equal_quality_speedup']:.1f}x | {peer} |"
-            )
+        lines += [_mode_row(label, m) for label, m in r["by_mode"].items()]
+        lines += [_mode_row(f"{label}, probe", m) for label, m in r.get("by_mode_probe", {}).items()]
         lines += [
             "",
+            "probe: mixray and the same-input peer lit by the map path traced at the objects' centre "
+            "(`eval/probe.py`), the truth unchanged. "
             "vs full path tracing: Mitsuba path on the true scene reaching mixray's RMSE against the truth; "
             "same-input peer (`eval/same_input.py`): Debevec differential rendering with Mitsuba on what "
             "mixray knows, each method against its own converged answer (mixray filtered 16 vs converged "
