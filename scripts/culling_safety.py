@@ -14,19 +14,9 @@ import dataclasses
 import numpy as np
 
 import mixray
-from mixray.eval.filter_quality import AVERAGED
+from mixray.eval.filter_quality import mean_frames
 from mixray.render.composite import composite
 from mixray.render.culling import CullSettings
-
-
-def converged(renderer, frames: int, cull: bool):
-    """Buffers averaged over ``frames`` unfiltered frames (seeds 0 ..), with or without culling."""
-    total, last = None, None
-    for seed in range(frames):
-        last = renderer.render(seed=seed, filtered=False, cull=cull).buffers
-        part = {k: getattr(last, k).astype(np.float64) for k in AVERAGED}
-        total = part if total is None else {k: total[k] + part[k] for k in AVERAGED}
-    return dataclasses.replace(last, **{k: (v / frames).astype(np.float32) for k, v in total.items()})
 
 
 def main() -> None:
@@ -40,8 +30,9 @@ def main() -> None:
         renderer = mixray.Renderer(dataclasses.replace(scene, cull=settings))
         region = renderer.cull_region()
         plate, exposure = renderer.scene.capture.color, renderer.exposure
-        with_cull = composite(converged(renderer, args.frames, True), plate, exposure, region.influence)[0]
-        without = composite(converged(renderer, args.frames, False), plate, exposure)[0]
+        culled_buffers = mean_frames(renderer, range(args.frames), cull=True)[1]
+        with_cull = composite(culled_buffers, plate, exposure, region.influence)[0]
+        without = mean_frames(renderer, range(args.frames), cull=False)[0]
         allowed = np.maximum(settings.tolerance * plate, settings.floor)
         ratio = np.abs(with_cull - without) / allowed
         culled = ~region.influence

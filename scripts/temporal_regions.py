@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from mixray.eval import sequence_eval as se
+from mixray.eval.filter_quality import corrected_rmse
 from mixray.io.scene_file import load_scene
 from mixray.render.pipeline import Renderer
 from mixray.render.temporal import TemporalAccumulator, TemporalSettings, View
@@ -69,9 +70,9 @@ def main(frames: int, settings: TemporalSettings) -> None:
     ref = [(a + b) / 2 for a, b in zip(ref_a, ref_b)]
     diffs = se.frame_differences({**images, "reference": ref, "reference_a": ref_a, "reference_b": ref_b}, surfaces)
     for m in images:
-        rmse = np.mean([se.corrected_rmse(x - r, a - b) for x, r, a, b in zip(images[m], ref, ref_a, ref_b)])
+        rmse = np.mean([corrected_rmse(x - r, a - b) for x, r, a, b in zip(images[m], ref, ref_a, ref_b)])
         te = np.mean(
-            [se.corrected_rmse((d[m] - d["reference"])[v], (d["reference_a"] - d["reference_b"])[v]) for d, v in diffs]
+            [corrected_rmse((d[m] - d["reference"])[v], (d["reference_a"] - d["reference_b"])[v]) for d, v in diffs]
         )
         parts = []
         for name, region in REGIONS.items():

@@ -8,6 +8,7 @@ import pytest
 
 import mixray
 from mixray.eval import sequence_eval as se
+from mixray.eval.filter_quality import corrected_rmse
 
 
 def test_corrected_rmse_removes_the_references_own_noise():
@@ -20,7 +21,7 @@ def test_corrected_rmse_removes_the_references_own_noise():
     image = truth + 0.01 * rng.choice([-1.0, 1.0], truth.shape)
     ref = (a + b) / 2
     assert np.sqrt(np.mean((image - ref) ** 2)) == pytest.approx(np.sqrt(0.01**2 + 0.02**2 / 2), rel=0.02)
-    assert se.corrected_rmse(image - ref, a - b) == pytest.approx(0.01, rel=0.02)
+    assert corrected_rmse(image - ref, a - b) == pytest.approx(0.01, rel=0.02)
 
 
 def test_recovery_counts_frames_until_within_ten_percent_of_the_steady_ratio():

@@ -189,6 +189,17 @@ def _mixray_runs(renderer: Renderer, repeats: int) -> dict:
     }
 
 
+def _mode_runs(scene, modes: list[GeometrySettings], repeats: int, say) -> dict:
+    """{mode label: (Renderer, ``_mixray_runs``)} of ``scene`` in each real-geometry mode;
+    ``say(label)`` before each."""
+    runs = {}
+    for geometry in modes:
+        say(mode_label(geometry))
+        renderer = Renderer(replace(scene, geometry=geometry))
+        runs[mode_label(geometry)] = (renderer, _mixray_runs(renderer, repeats))
+    return runs
+
+
 @dataclass
 class _RecordContext:
     """What every per-mode record of a scene reads: the scene's ``name``, its ``truth``
@@ -211,6 +222,7 @@ def mode_records(runs: dict, context: _RecordContext) -> dict:
     records, peers, truth = {}, {}, context.truth
     for label, (r, run) in runs.items():
         occlusion = context.occlusions[label]
+        filter_error = rmse(run["frame"].composite, run["converged"])
         peer_fields = {}
         if context.same_input:
             planes = r.real_geometry.planes if r.real_geometry is not None else []
@@ -219,7 +231,6 @@ def mode_records(runs: dict, context: _RecordContext) -> dict:
                 context.say(f"{context.name}: same-input peer ({'depth mesh + planes' if key else 'depth mesh'})")
                 peer = SameInputPeer.of(r.scene, r.realmap.depth_filled_m, run["converged_buf"], r.exposure, planes)
                 peers[key] = peer_curves(peer)
-            filter_error = rmse(run["frame"].composite, run["converged"])
             peer_fields = peer_record(peers[key], truth, filter_error, run["t_ours"])
         rmse16 = rmse(run["frame"].composite, truth)
         records[label] = {
@@ -227,7 +238,7 @@ def mode_records(runs: dict, context: _RecordContext) -> dict:
             "extend_planes": r.scene.geometry.extend_planes,
             "rmse_filtered16": rmse16,
             "method_error_rmse": rmse(run["converged"], truth),
-            "filter_error_rmse": rmse(run["frame"].composite, run["converged"]),
+            "filter_error_rmse": filter_error,
             "missed_occluders": occlusion["missed_occluders"],
             "false_occluders": occlusion["false_occluders"],
             "frame_s_median": run["t_ours"],
@@ -258,11 +269,7 @@ def evaluate(
     truth = np.stack([t[c] for c in "RGB"], -1)
     white = float(np.percentile(truth, 99.5))
     modes = modes or [scene.geometry]
-    runs = {}
-    for geometry in modes:
-        say(f"{name}: mixray 16 and 1024 spp, {mode_label(geometry)}")
-        renderer = Renderer(replace(scene, geometry=geometry))
-        runs[mode_label(geometry)] = (renderer, _mixray_runs(renderer, repeats))
+    runs = _mode_runs(scene, modes, repeats, lambda label: say(f"{name}: mixray 16 and 1024 spp, {label}"))
     _, ours = next(iter(runs.values()))
     frame, t_ours, converged, converged_buf = ours["frame"], ours["t_ours"], ours["converged"], ours["converged_buf"]
 
@@ -318,12 +325,8 @@ def evaluate(
     by_mode = mode_records(runs, context)
     by_mode_probe = {}
     if probe:  # the same modes lit by the probe map; the truth and the full-knowledge peer's curve unchanged
-        probe_env = probe_environment(folder)
-        probe_runs = {}
-        for geometry in modes:
-            say(f"{name}: probe protocol, mixray 16 and 1024 spp, {mode_label(geometry)}")
-            renderer = Renderer(replace(scene, geometry=geometry, environment=probe_env))
-            probe_runs[mode_label(geometry)] = (renderer, _mixray_runs(renderer, repeats))
+        lit = replace(scene, environment=probe_environment(folder))
+        probe_runs = _mode_runs(lit, modes, repeats, lambda label: say(f"{name}: probe protocol, mixray, {label}"))
         by_mode_probe = mode_records(probe_runs, context)
     return {
         "methods": methods,

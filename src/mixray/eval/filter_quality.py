@@ -34,14 +34,21 @@ def rmse(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean((np.asarray(a, np.float64) - b) ** 2)))
 
 
-def mean_frames(renderer: Renderer, seeds, progress=None) -> tuple[np.ndarray, dict]:
+def corrected_rmse(diff: np.ndarray, noise: np.ndarray) -> float:
+    """RMSE of ``diff`` against a noise-free reference: its mean square less the reference
+    noise's, estimated as ((half_a - half_b) / 2)^2 of two independent halves (``noise``)."""
+    return float(np.sqrt(max(np.mean(np.square(diff, dtype=np.float64)) - np.mean(np.square(noise / 2.0)), 0.0)))
+
+
+def mean_frames(renderer: Renderer, seeds, progress=None, **options) -> tuple[np.ndarray, dict]:
     """Composite of the buffers accumulated over unfiltered 16-spp frames (what a render
     with 16 x len(seeds) spp computes: samples are averaged in the buffers, then composited,
-    never composites averaged, whose ratios E_rv / E_r would keep the 16-spp ratio bias)."""
+    never composites averaged, whose ratios E_rv / E_r would keep the 16-spp ratio bias);
+    ``options``: further ``Renderer.render`` arguments (``secondary``, ``cull``)."""
     acc, last = None, None
     seeds = list(seeds)
     for s in progress(seeds) if progress else seeds:
-        last = renderer.render(seed=s, filtered=False).buffers
+        last = renderer.render(seed=s, filtered=False, **options).buffers
         if acc is None:
             acc = {k: getattr(last, k).astype(np.float64) for k in AVERAGED}
         else:

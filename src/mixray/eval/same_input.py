@@ -36,7 +36,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..render.camera import backproject
-from .filter_quality import rmse
+from .filter_quality import corrected_rmse, rmse
 from .peers import oidn, peer_scene, render_with_aovs
 
 CURVE_SPP = (1, 2, 4, 8, 16, 32, 64)
@@ -109,16 +109,18 @@ class SameInputPeer:
     def render(self, spp: int, seed: int = 0) -> np.ndarray:
         """The differential composite at ``spp`` samples per pixel (env units)."""
         with_objects = np.array(mi.render(self.with_objects, spp=spp, seed=seed), np.float32)[..., :3]
-        without_objects = np.array(mi.render(self.without_objects, spp=spp, seed=seed), np.float32)[..., :3]
-        return differential_composite(self.l_cam_env, with_objects, without_objects, self.real_fraction)
+        return self._composite(with_objects, spp, seed)
 
     def render_denoised(self, spp: int, seed: int = 0) -> np.ndarray:
         """The differential composite through OIDN, with the with-objects render's albedo and
         normal AOVs (what a user of the peer would run)."""
         with_objects, albedo, normal = render_with_aovs(self.with_objects, spp, seed)
+        return oidn(self._composite(with_objects, spp, seed), albedo, normal)
+
+    def _composite(self, with_objects: np.ndarray, spp: int, seed: int) -> np.ndarray:
+        """Debevec's composite of ``with_objects`` and the real-only render at the same seed."""
         without_objects = np.array(mi.render(self.without_objects, spp=spp, seed=seed), np.float32)[..., :3]
-        image = differential_composite(self.l_cam_env, with_objects, without_objects, self.real_fraction)
-        return oidn(image, albedo, normal)
+        return differential_composite(self.l_cam_env, with_objects, without_objects, self.real_fraction)
 
 
 def peer_curves(peer: SameInputPeer) -> dict:
@@ -128,7 +130,6 @@ def peer_curves(peer: SameInputPeer) -> dict:
     compiled); the RMSE has the converged answer's own noise taken out (from its halves)."""
     halves = [peer.render(CONVERGED_SPP // 2, seed=1000 + k) for k in (0, 1)]
     converged = (halves[0] + halves[1]) / 2
-    noise_ms = float(np.mean(np.square((halves[0] - halves[1]) / 2, dtype=np.float64)))
     out = {"converged": converged, "plain": [], "oidn": []}
     for name, fn in (("plain", peer.render), ("oidn", peer.render_denoised)):
         fn(1, seed=0)
@@ -136,8 +137,9 @@ def peer_curves(peer: SameInputPeer) -> dict:
             t0 = time.perf_counter()
             image = fn(spp, seed=7)
             seconds = time.perf_counter() - t0
-            error = float(np.sqrt(max(np.mean(np.square(image - converged, dtype=np.float64)) - noise_ms, 0.0)))
-            out[name].append({"spp": spp, "time_s": seconds, "rmse": error})
+            out[name].append(
+                {"spp": spp, "time_s": seconds, "rmse": corrected_rmse(image - converged, halves[0] - halves[1])}
+            )
     return out
 
 

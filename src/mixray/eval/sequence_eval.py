@@ -47,7 +47,7 @@ from ..render.pipeline import Renderer
 from ..render.temporal import Geometry, TemporalAccumulator, View, pixel_centre_points, warp
 from ..render.virtual import placement_at
 from . import groundtruth
-from .filter_quality import AVERAGED, oidn_denoise, rmse
+from .filter_quality import corrected_rmse, mean_frames, oidn_denoise, rmse
 from .peers import mitsuba_sensor
 
 FRAMES = 24
@@ -142,17 +142,11 @@ def place_objects(renderer: Renderer, frame: int) -> None:
 
 def converged(renderer: Renderer, spp: int, seed: int) -> np.ndarray:
     """A converged mixray composite: the unfiltered buffers averaged over ``spp`` samples a
-    pixel (passes of aa x REFERENCE_SECONDARY), then composited."""
+    pixel (passes of aa x REFERENCE_SECONDARY, seeds ``seed`` ..), then composited."""
     aa = renderer.scene.trace.aa
     secondary = min(REFERENCE_SECONDARY, max(1, spp // aa))
     passes = max(1, spp // (aa * secondary))
-    acc, last = None, None
-    for p in range(passes):
-        last = renderer.render(seed=seed + p, filtered=False, secondary=secondary).buffers
-        part = {k: getattr(last, k).astype(np.float64) for k in AVERAGED}
-        acc = part if acc is None else {k: acc[k] + part[k] for k in AVERAGED}
-    mean = replace(last, **{k: (v / passes).astype(np.float32) for k, v in acc.items()})
-    return composite(mean, renderer.scene.capture.color, renderer.exposure)[0]
+    return mean_frames(renderer, range(seed, seed + passes), secondary=secondary)[0]
 
 
 def build_synthetic(folder: str, progress=print) -> None:
@@ -262,12 +256,6 @@ def frame_differences(images: dict, surfaces: list) -> list[tuple[dict, np.ndarr
         warped, valid = warp(prev, prev_view, stacked, points, cur, settings)
         out.append(({k: images[k][t] - warped[..., 3 * i : 3 * i + 3] for i, k in enumerate(names)}, valid))
     return out
-
-
-def corrected_rmse(diff: np.ndarray, noise: np.ndarray) -> float:
-    """RMSE of ``diff`` against a noise-free reference: its mean square less the reference
-    noise's, estimated as ((half_a - half_b) / 2)^2 of two independent halves (``noise``)."""
-    return float(np.sqrt(max(np.mean(np.square(diff, dtype=np.float64)) - np.mean(np.square(noise / 2.0)), 0.0)))
 
 
 def records(run: dict, reference: tuple[list, list], truth: tuple[list, list] | None) -> dict:

@@ -4,9 +4,10 @@ sequence, between the tracer and the filter (as SVGF / A-SVGF, for mixray's buff
 The real world is static and the virtual objects are placed in world space with known
 camera poses, so a pixel's earlier samples are found by reprojection: the surface it sees
 (its kind's ``position_*`` depth at the pixel centre, world metres) is projected into the
-previous camera and the history read there bilinearly, each of the four taps kept only where the previous frame saw
-the same kind of surface (real: it held real samples; virtual: the same ``object_id``) at
-the projected depth (relative ``depth_tolerance``) with a normal within ``normal_angle_deg``.
+previous camera and the history read there bilinearly, each of the four taps kept only
+where the previous frame saw the same kind of surface (real: it held real samples;
+virtual: the same ``object_id``) at the projected depth (relative ``depth_tolerance``) with
+a normal within ``normal_angle_deg``.
 Pixels with no tap left (disocclusions, the image border) start afresh: the spatial filter
 alone.
 
