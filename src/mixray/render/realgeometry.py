@@ -8,7 +8,11 @@ Modes (``[render] real_geometry``):
 * ``"mesh"``: the depth mesh (and the planes) alone;
 * ``"hybrid"``: the march's hit is accepted; where it misses (the ray left the image, went
   behind the camera, or passed behind the visible surfaces by more than their thickness),
-  the ray is traced against the depth mesh and the planes.
+  the ray is traced against the planes, and against the depth mesh first where one of its
+  steps lay behind the visible surface. A ray whose steps all stayed in front of the
+  surface until it left the view frustum is not traced against the depth mesh: the mesh
+  lies inside the frustum, which a ray leaves once, so it could meet the mesh only between
+  two of the march's steps, where the march's own answer stands.
 
 Planes (``[render] extend_planes``) stand only for real geometry the camera did not see: a
 plane hit counts where it projects outside the image, behind the camera, or behind the
@@ -173,31 +177,37 @@ class RealGeometry:
             self.planes = dominant_planes(
                 p, radiance[::step, ::step].reshape(-1, 3), realmap.cam_to_world[:3, 3], settings
             )
-        self.plane_scene = None
+        # Per plane, as device arrays (new planes of a new frame need no new kernel): unit normal n
+        # and offset (p . n + offset = 0), rectangle centre, half-extent axes (axis / half
+        # extent, so a point's coordinates along them lie in [-1, 1]) and mean radiance.
+        self._plane_arrays = None
         if self.planes:
-            quads = [
-                mi.load_dict({"type": "rectangle", "to_world": mi.ScalarTransform4f(pl.to_world().tolist())})
-                for pl in self.planes
-            ]
-            self.plane_scene = mi.load_dict({"type": "scene", **{f"plane_{i}": q for i, q in enumerate(quads)}})
-            ids = [int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(q))[0]) for q in quads]
-            lut = np.zeros(max(ids) + 1, np.uint32)  # Mitsuba shape id -> plane index
-            lut[ids] = np.arange(len(quads))
-            self._plane_of_shape = mi.UInt32(lut)
-            table = np.array([[*pl.radiance, *pl.normal, -pl.normal @ pl.centre] for pl in self.planes], np.float32)
-            self._plane_radiance = mi.Color3f(*(mi.Float(table[:, c]) for c in range(3)))
-            self._plane_normal = mi.Vector3f(*(mi.Float(table[:, c]) for c in range(3, 6)))
-            self._plane_offset = mi.Float(table[:, 6])
 
-    def trace(self, origin, direction, active):
+            def device(rows):
+                rows = np.asarray(rows, np.float32)
+                return [mi.Float(rows[:, c]) for c in range(rows.shape[1])]
+
+            normal = device([pl.normal for pl in self.planes])
+            self._plane_arrays = dict(
+                normal=mi.Vector3f(*normal),
+                offset=device([[-pl.normal @ pl.centre] for pl in self.planes])[0],
+                centre=mi.Point3f(*device([pl.centre for pl in self.planes])),
+                axis_u=mi.Vector3f(*device([pl.axes[0] / pl.half_extent[0] for pl in self.planes])),
+                axis_v=mi.Vector3f(*device([pl.axes[1] / pl.half_extent[1] for pl in self.planes])),
+                radiance=mi.Color3f(*device([pl.radiance for pl in self.planes])),
+            )
+
+    def trace(self, origin, direction, active, mesh_active=None):
         """(hit, distance in metres or +inf, radiance towards the origin in env units) of
-        world rays: the mesh (hits nearer than ``min_distance_m`` skipped: the ray's
-        own surface), then, for the rays it lets through, the planes."""
+        world rays: the mesh for the rays of ``mesh_active`` (default: all ``active`` ones;
+        hits nearer than ``min_distance_m`` skipped: the ray's own surface), then, for the
+        rays it lets through, the planes."""
         hit, t, radiance = mi.Bool(False), mi.Float(dr.inf), mi.Color3f(0.0)
         if self.mesh_scene is not None:
             t0 = self.settings.min_distance_m
-            si = self.mesh_scene.ray_intersect(mi.Ray3f(origin + direction * t0, direction), active=active)
-            hit = active & si.is_valid()
+            on_mesh = active if mesh_active is None else active & mesh_active
+            si = self.mesh_scene.ray_intersect(mi.Ray3f(origin + direction * t0, direction), active=on_mesh)
+            hit = on_mesh & si.is_valid()
             pixel, inside, seen = self._pixel(si.p, hit)
             t = dr.select(hit, si.t + t0, dr.inf)
             radiance = dr.gather(
@@ -206,7 +216,7 @@ class RealGeometry:
             if self.fused is not None:  # the frame's pixel where it sees the hit, else the fused colour
                 fused = self.fused.eval_attribute_3("vertex_color", si, hit & ~seen)
                 radiance = dr.select(seen, radiance, mi.Color3f(fused))
-        if self.plane_scene is not None:
+        if self.planes:
             p_hit, p_t, p_radiance = self._trace_planes(origin, direction, active & ~hit)
             hit, t, radiance = hit | p_hit, dr.select(hit, t, p_t), dr.select(hit, radiance, p_radiance)
         return hit, t, dr.select(hit, radiance, 0.0)
@@ -225,25 +235,26 @@ class RealGeometry:
         """The planes' answer: the nearest hit of a plane that stands for unseen geometry
         (one that does not project onto or in front of the visible surface) and that the
         ray does not leave (an origin within twice the RANSAC distance of it: the fit's own
-        points); a rejected hit lets the ray go on, once per plane."""
+        points). Each rectangle is intersected analytically, one after the other (a few
+        quads: cheaper than a ray-tracing call per plane)."""
         hit, t, radiance = mi.Bool(False), mi.Float(dr.inf), mi.Color3f(0.0)
-        start, going = mi.Float(0.0), mi.Bool(active)
-        for _ in self.planes:
-            si = self.plane_scene.ray_intersect(mi.Ray3f(origin + direction * start, direction), active=going)
-            found = going & si.is_valid()
-            plane = dr.gather(mi.UInt32, self._plane_of_shape, dr.reinterpret_array(mi.UInt32, si.shape), found)
-            _, _, seen = self._pixel(si.p, found)
-            height = dr.dot(dr.gather(mi.Vector3f, self._plane_normal, plane, found), origin)
-            own = (
-                dr.abs(height + dr.gather(mi.Float, self._plane_offset, plane, found))
-                < 2.0 * self.settings.plane_distance_m
-            )
-            accept = found & ~seen & ~own
-            t = dr.select(accept, start + si.t, t)
-            radiance = dr.select(accept, dr.gather(mi.Color3f, self._plane_radiance, plane, accept), radiance)
+        planes = self._plane_arrays
+        for k in range(len(self.planes)):
+            n = dr.gather(mi.Vector3f, planes["normal"], k)
+            height = dr.dot(n, origin) + dr.gather(mi.Float, planes["offset"], k)
+            cos_dn = dr.dot(n, direction)
+            t_k = -height / dr.select(cos_dn != 0, cos_dn, 1.0)
+            p = origin + t_k * direction
+            rel = p - dr.gather(mi.Point3f, planes["centre"], k)
+            u = dr.dot(rel, dr.gather(mi.Vector3f, planes["axis_u"], k))
+            v = dr.dot(rel, dr.gather(mi.Vector3f, planes["axis_v"], k))
+            own = dr.abs(height) < 2.0 * self.settings.plane_distance_m
+            found = active & ~own & (cos_dn != 0) & (t_k > 0) & (t_k < t) & (dr.abs(u) <= 1) & (dr.abs(v) <= 1)
+            _, _, seen = self._pixel(p, found)
+            accept = found & ~seen
+            t = dr.select(accept, t_k, t)
+            radiance = dr.select(accept, dr.gather(mi.Color3f, planes["radiance"], k), radiance)
             hit |= accept
-            going = found & ~accept
-            start = dr.select(going, start + si.t + 1e-4, start)
         return hit, t, radiance
 
 
@@ -262,12 +273,13 @@ class RealWorld:
     def trace(self, origin, direction, active):
         """(hit, distance in metres or +inf, radiance in env units) of world rays (Algorithm 1's
         trace_ss_sray / trace_ss_iray in the "screen" mode); where the march runs and there
-        are real shapes (hybrid, or planes), they answer the rays the march misses."""
+        are real shapes (hybrid, or planes), they answer the rays the march misses, the
+        depth mesh those whose steps passed behind the visible surface (module docstring)."""
         if self.mode == "mesh":
             return self.geometry.trace(origin, direction, active)
-        hit, t, pixel = self.realmap.march(origin, direction, active)
+        hit, t, pixel, behind = self.realmap.march_behind(origin, direction, active)
         radiance = dr.gather(mi.Color3f, self.cam_radiance, pixel, hit)
         if self.geometry is None:
             return hit, t, radiance
-        g_hit, g_t, g_radiance = self.geometry.trace(origin, direction, active & ~hit)
+        g_hit, g_t, g_radiance = self.geometry.trace(origin, direction, active & ~hit, behind)
         return hit | g_hit, dr.select(hit, t, g_t), dr.select(hit, radiance, g_radiance)

@@ -161,6 +161,30 @@ def single_frame_surface(depth_m: np.ndarray, intr) -> Surface:
     return Surface(depth_filled, normals_from_points(backproject(depth_filled, intr)))
 
 
+def bfloat16_bits(x: np.ndarray) -> np.ndarray:
+    """The upper 16 bits of float32 ``x`` rounded to nearest even (bfloat16), as uint64."""
+    bits = np.ascontiguousarray(x, np.float32).view(np.uint32).astype(np.uint64)
+    return ((bits + 0x7FFF + ((bits >> 16) & 1)) >> 16) & 0xFFFF
+
+
+def pack_march_texels(z_far_m: np.ndarray, gradient: np.ndarray) -> np.ndarray:
+    """What a march step reads of a pixel, in one 64-bit word (gathers dominate the march's
+    cost): z_far (metres, float32) in the low half, the depth gradients along columns and
+    rows (metres per pixel, bfloat16: they only widen the hit window) above it."""
+    z_bits = np.ascontiguousarray(z_far_m, np.float32).view(np.uint32).astype(np.uint64)
+    return (z_bits | bfloat16_bits(gradient[..., 0]) << 32 | bfloat16_bits(gradient[..., 1]) << 48).ravel()
+
+
+def unpack_march_texel(word):
+    """(z_far, gradient along columns, along rows) of ``pack_march_texels`` words (mi.UInt64)."""
+    upper = mi.UInt32(word >> 32)
+    return (
+        dr.reinterpret_array(mi.Float, mi.UInt32(word & 0xFFFFFFFF)),
+        dr.reinterpret_array(mi.Float, upper << 16),
+        dr.reinterpret_array(mi.Float, upper & 0xFFFF0000),
+    )
+
+
 class RealWorldMap:
     """The real-world map of one frame, on the Dr.Jit device. ``surface`` defaults to the
     single-frame map of the capture's depth (a sequence passes its fused surface)."""
@@ -180,9 +204,10 @@ class RealWorldMap:
         self.normal_cam = surface.normal_cam.astype(np.float32)
         self.z = mi.Float(self.depth_filled_m.ravel())
         gradients = depth_gradients(self.depth_filled_m)
-        self.z_far = mi.Float((self.depth_filled_m + pixel_depth_slack(self.depth_filled_m, gradients)).ravel())
-        gradient = np.minimum(np.stack(gradients, -1), MAX_PIXEL_SLACK_M)
-        self.gradient = mi.Vector2f(*(mi.Float(gradient[..., k].astype(np.float32).ravel()) for k in range(2)))
+        z_far = (self.depth_filled_m + pixel_depth_slack(self.depth_filled_m, gradients)).astype(np.float32)
+        gradient = np.minimum(np.stack(gradients, -1), MAX_PIXEL_SLACK_M).astype(np.float32)
+        self.z_far = mi.Float(z_far.ravel())
+        self.march_texels = mi.UInt64(pack_march_texels(z_far, gradient))
         n = self.normal_cam.reshape(-1, 3)
         self.normal_world = rotate(
             self.cam_to_world, mi.Vector3f(mi.Float(n[:, 0]), mi.Float(n[:, 1]), mi.Float(n[:, 2]))
@@ -191,7 +216,7 @@ class RealWorldMap:
         self.position_world = transform_point(
             self.cam_to_world, mi.Point3f(mi.Float(p[:, 0]), mi.Float(p[:, 1]), mi.Float(p[:, 2]))
         )
-        dr.eval(self.z, self.z_far, self.gradient, self.normal_world, self.position_world)
+        dr.eval(self.z, self.z_far, self.march_texels, self.normal_world, self.position_world)
 
     def radiance_env_units(self, exposure: float):
         """L_cam / exposure per pixel: real (diffuse) surface radiance in environment units."""
@@ -222,40 +247,49 @@ class RealWorldMap:
         return t, origin + t * direction, n
 
     def _march_steps(self, o, d, state, max_steps: int):
-        """Advance the march state (i, t, dz_prev, dz, hit, going, uv_prev) until step ``max_steps``.
+        """Advance the march state (i, t, dz_prev, dz, hit, behind, going, uv_prev) until step
+        ``max_steps``.
 
         A step hits where its point lies behind the surface (``z_far``) by less than the
         surface's thickness plus how far the step can have carried it there: the ray's own
         depth change over the step and the surface's depth change under the step's image
-        displacement (``depth_gradients``), so that a step crossing a slanted surface counts."""
+        displacement (``depth_gradients``), so that a step crossing a slanted surface counts.
+        ``behind`` records whether any step's point lay behind the surface at all."""
         s, intr = self.settings, self.intr
         step_fraction = 1.0 - 1.0 / s.growth  # step length / distance, geometric schedule
 
-        def cond(i, t, dz_prev, dz, hit, going, uv_prev):
+        def cond(i, t, dz_prev, dz, hit, behind, going, uv_prev):
             return going & (i < max_steps)
 
-        def body(i, t, dz_prev, dz, hit, going, uv_prev):
+        def body(i, t, dz_prev, dz, hit, behind, going, uv_prev):
             p = o + t * d
             u, v = intr.project_inv_z(p.x, p.y, dr.rcp(p.z))
             pixel, inside = self.pixel_index(u, v, p.z > s.near_m)
-            dz_prev, dz = dz, p.z - dr.gather(mi.Float, self.z_far, pixel, inside)
-            g = dr.gather(mi.Vector2f, self.gradient, pixel, inside)
-            under_step = dr.abs(u - uv_prev.x) * g.x + dr.abs(v - uv_prev.y) * g.y
+            z_far, g_x, g_y = unpack_march_texel(dr.gather(mi.UInt64, self.march_texels, pixel, inside))
+            dz_prev, dz = dz, p.z - z_far
+            under_step = dr.abs(u - uv_prev.x) * g_x + dr.abs(v - uv_prev.y) * g_y
+            behind |= inside & (dz > 0)
             hit = inside & (dz > 0) & (dz < s.thickness_m + dr.abs(d.z) * t * step_fraction + under_step)
             going = inside & ~hit
-            return i + 1, dr.select(hit, t, t * s.growth), dz_prev, dz, hit, going, mi.Point2f(u, v)
+            return i + 1, dr.select(hit, t, t * s.growth), dz_prev, dz, hit, behind, going, mi.Point2f(u, v)
 
-        return dr.while_loop(state, cond, body, labels=("i", "t", "dz_prev", "dz", "hit", "going", "uv_prev"))
+        labels = ("i", "t", "dz_prev", "dz", "hit", "behind", "going", "uv_prev")
+        return dr.while_loop(state, cond, body, labels=labels)
 
     def march(self, origin_world, dir_world, active):
         """trace_ss_ray: (hit, distance t in metres or +inf, hit pixel index)."""
+        return self.march_behind(origin_world, dir_world, active)[:3]
+
+    def march_behind(self, origin_world, dir_world, active):
+        """``march``, and whether the ray's steps passed behind the visible surface (hit or not)."""
         s = self.settings
         o = transform_point(self.world_to_cam, origin_world)
         d = rotate(self.world_to_cam, dir_world)
         uv = mi.Point2f(*self.intr.project(o.x, o.y, o.z))
-        state = (mi.UInt32(0), mi.Float(s.t_start_m), mi.Float(0.0), mi.Float(0.0), mi.Bool(False), mi.Bool(active), uv)
+        zero, no = mi.Float(0.0), mi.Bool(False)
+        state = (mi.UInt32(0), mi.Float(s.t_start_m), zero, zero, no, no, mi.Bool(active), uv)
         state = self._march_steps(o, d, state, s.steps)
-        i, t, dz_prev, dz, hit, _, _ = state
+        i, t, dz_prev, dz, hit, behind, _, _ = state
         # Refine linearly between the last point in front (dz_prev < 0) and the first behind.
         t_prev = t / s.growth
         crossed = hit & (dz_prev < 0) & (i > 1)
@@ -264,4 +298,4 @@ class RealWorldMap:
         p_hit = o + t_hit * d
         u, v = self.intr.project(p_hit.x, p_hit.y, p_hit.z)
         pixel, _ = self.pixel_index(u, v, hit)
-        return hit, t_hit, pixel
+        return hit, t_hit, pixel, behind

@@ -249,6 +249,23 @@ class VirtualScene:
         self._exponent = mi.Float(np.array([m.exponent for m in mats], np.float32))
         self._glossy = mi.Bool(np.array([m.glossy for m in mats]))
         self.any_glossy = any(p.material.glossy for _, p in owners)
+        self._update_bounds()
+
+    def _update_bounds(self) -> None:
+        """The world box around every part (metres), as opaque device values: rays that miss
+        it skip the ray-tracing call, and a moved object changes no kernel."""
+        boxes = [(np.array(s.bbox().min, float), np.array(s.bbox().max, float)) for s in self._shapes]
+        lo = np.min([b[0] for b in boxes], axis=0) if boxes else np.full(3, np.inf)
+        hi = np.max([b[1] for b in boxes], axis=0) if boxes else np.full(3, -np.inf)
+        self._box_min = mi.Point3f(*(dr.opaque(mi.Float, float(x)) for x in lo))
+        self._box_max = mi.Point3f(*(dr.opaque(mi.Float, float(x)) for x in hi))
+
+    def may_hit(self, ray, active):
+        """``active`` rays that meet the box around the virtual geometry (slab test)."""
+        inv_d = dr.rcp(ray.d)
+        t0, t1 = (self._box_min - ray.o) * inv_d, (self._box_max - ray.o) * inv_d
+        t_near, t_far = dr.max(dr.minimum(t0, t1)), dr.min(dr.maximum(t0, t1))
+        return active & (t_far >= dr.maximum(t_near, 0.0))
 
     @property
     def empty(self) -> bool:
@@ -279,6 +296,7 @@ class VirtualScene:
                 params[f"{key}.to_world"] = mi.ScalarTransform4f((delta @ current).tolist())
         params.update()
         obj.placement = placement
+        self._update_bounds()
         self.version += 1
 
     def screen_footprint(self, intr, cam_to_world: np.ndarray, shape_hw) -> np.ndarray:
@@ -320,10 +338,11 @@ class VirtualScene:
     def intersect(self, ray, active):
         """Algorithm 1's trace_primary_ray_optix / trace_optix_iray: the full surface
         interaction (Embree on a CPU, OptiX on a GPU)."""
-        return self.scene.ray_intersect(ray, active=active)
+        return self.scene.ray_intersect(ray, active=self.may_hit(ray, active))
 
     def hit_distance(self, ray, active):
         """Algorithm 1's trace_optix_sray: distance (m) to the nearest virtual hit, +inf if none."""
+        active = self.may_hit(ray, active)
         pi = self.scene.ray_intersect_preliminary(ray, active=active)
         return dr.select(active & pi.is_valid(), pi.t, dr.inf)
 
