@@ -155,7 +155,7 @@ def bench_table(data: dict) -> list[str]:
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, m in modes.items():
-        label = name + ("+planes" if m.get("extend_planes") else "")
+        label = m.get("real_geometry", name) + ("+planes" if m.get("extend_planes") else "")
         culled = m.get("culled_fraction")
         rows.append(
             f"| {label} | {_seconds(m.get('frame_s_median'))} | {_seconds(m.get('stages_s', {}).get('trace'))} "

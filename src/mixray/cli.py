@@ -186,7 +186,11 @@ def bench(
         help="Also time each section of the tracer and the filter "
         "(synchronised: a profiled frame is slower than an unprofiled one).",
     ),
-    modes: str = typer.Option("screen,hybrid", help="Real-geometry modes to time: screen, hybrid (+ extended planes)."),
+    modes: str = typer.Option(
+        "hybrid,screen,hybrid+planes",
+        help="Real-geometry modes to time (the first is the JSON's top level): screen, mesh, hybrid, each optionally "
+        "+planes.",
+    ),
     command_runs: int = typer.Option(
         3, min=0, help="Whole 'mixray render' and peer-script processes to time, each (0: none)."
     ),
@@ -217,9 +221,10 @@ def bench(
 
     from . import backend
     from .errors import InputError
-    from .eval.bench import MODES, BenchSettings, full_bench
+    from .eval.bench import BenchSettings, full_bench
     from .eval.bench_scaling import plot_scaling
     from .io.bundled import demo_scene_path
+    from .render.realgeometry import parse_modes
 
     if viewer:
         from .view.bench import viewer_bench
@@ -231,8 +236,10 @@ def bench(
         return
 
     mode_list = tuple(m.strip() for m in modes.split(",") if m.strip())
-    if not mode_list or any(m not in MODES for m in mode_list):
-        _fail(f"--modes: expected a comma-separated list of {sorted(MODES)}, got {modes!r}")
+    try:
+        parse_modes(modes)
+    except ValueError as exc:
+        _fail(f"--modes: {exc}")
     settings = BenchSettings(repeats, mode_list, peer, profile, command_runs, memory, scaling, device)
     try:
         backend.use(device)
@@ -316,8 +323,9 @@ def eval_truth(
 
     from . import backend
     from .errors import InputError
-    from .eval.accuracy import evaluate, parse_modes, plot_scene, scene_folder, write_report
+    from .eval.accuracy import evaluate, plot_scene, scene_folder, write_report
     from .eval.groundtruth import SCENES
+    from .render.realgeometry import parse_modes
 
     backend.use("cpu")
     names = [n.strip() for n in scenes.split(",") if n.strip()]
@@ -370,8 +378,8 @@ def eval_truth(
 @app.command("eval-seq")
 def eval_seq(
     json_path: Path = typer.Option(Path("out/eval_seq.json"), "--json", help="Where to write the JSON results."),
-    video: Path | None = typer.Option(
-        Path("out/eval_seq.mp4"), help="Side-by-side mp4 (spatial | temporal | OIDN | reference); '' for none."
+    video: str = typer.Option(
+        "out/eval_seq.mp4", help="Side-by-side mp4 (spatial | temporal | OIDN | reference); '' for none."
     ),
     data: Path = typer.Option(
         Path("examples/eval_seq"), "--data", help="Folder of the eval-seq cache (examples/eval_seq in the repository)."
@@ -391,9 +399,7 @@ def eval_seq(
 
     backend.use("cpu")
     try:
-        result = evaluate(
-            str(data), str(video) if video and str(video) else None, typer.echo, str(plots) if plots else None
-        )
+        result = evaluate(str(data), video or None, typer.echo, str(plots) if plots else None)
     except InputError as exc:
         _fail(str(exc))
     write_json(str(json_path), result)

@@ -140,5 +140,5 @@ def test_render_writes_only_the_outputs_asked_for(tmp_path):
 
 
 def test_bench_refuses_an_unknown_mode(tmp_path):
-    result = invoke(["bench", "--modes", "screen,mesh", "--json", str(tmp_path / "b.json")])
+    result = invoke(["bench", "--modes", "screen,fused", "--json", str(tmp_path / "b.json")])
     assert result.exit_code == 2 and "--modes" in result.output and not (tmp_path / "b.json").exists()

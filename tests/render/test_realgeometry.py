@@ -98,10 +98,15 @@ def test_extended_floor_occludes_a_sphere_as_its_rectangle_says():
     assert screen_e[mask].mean() / expected.mean() > 1 + 2 * tolerance
 
 
-def test_default_mode_builds_no_geometry(floor_scene_parts):
-    """The default ("screen", no planes) traces the march alone: no real shapes are built."""
+def test_default_mode_is_hybrid_without_planes(floor_scene_parts):
+    """The default ("hybrid", no planes) builds the depth mesh and no planes; "screen" traces
+    the march alone and builds no real shapes."""
     capture, _ = floor_scene_parts
     renderer = Renderer(Scene(capture, constant_environment(), [], TraceSettings()))
+    assert renderer.real_world.mode == "hybrid"
+    assert renderer.real_geometry.mesh_scene is not None and renderer.real_geometry.planes == []
+    screen = Scene(capture, constant_environment(), [], TraceSettings(), geometry=GeometrySettings("screen"))
+    renderer = Renderer(screen)
     assert renderer.real_geometry is None and renderer.real_world.mode == "screen"
 
 

@@ -36,7 +36,7 @@ from ..io.images import linear_to_srgb, read_exr
 from ..io.scene_file import load_scene
 from ..render.composite import composite
 from ..render.pipeline import Renderer
-from ..render.realgeometry import REAL_GEOMETRY_MODES, GeometrySettings
+from ..render.realgeometry import GeometrySettings, mode_label
 from ..timing import warm_times
 from . import groundtruth
 from .filter_quality import mean_frames, rmse
@@ -151,24 +151,6 @@ def occlusion_agreement(renderer: Renderer, gt, buffers: dict, rays_per_pixel: i
         "missed_occluders": float((true_hit & ~ss_hit).mean()),
         "false_occluders": float((ss_hit & ~true_hit).mean()),
     }
-
-
-def mode_label(geometry: GeometrySettings) -> str:
-    """``screen``, ``hybrid``, ``hybrid+planes``, ...: a real-geometry mode as --real-geometry names it."""
-    return geometry.mode + ("+planes" if geometry.extend_planes else "")
-
-
-def parse_modes(text: str) -> list[GeometrySettings]:
-    """``screen,hybrid+planes`` -> the GeometrySettings of each; ValueError naming a bad one."""
-    modes = []
-    for part in (p.strip() for p in text.split(",") if p.strip()):
-        mode, _, planes = part.partition("+")
-        if mode not in REAL_GEOMETRY_MODES or planes not in ("", "planes"):
-            raise ValueError(f"unknown mode {part!r}: use one of {list(REAL_GEOMETRY_MODES)}, each optionally +planes")
-        modes.append(GeometrySettings(mode=mode, extend_planes=bool(planes)))
-    if not modes:
-        raise ValueError("no mode given")
-    return modes
 
 
 def _mixray_runs(renderer: Renderer, repeats: int) -> dict:

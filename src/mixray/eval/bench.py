@@ -27,16 +27,16 @@ import mitsuba as mi
 
 from ..io.scene_file import load_scene
 from ..render.pipeline import Renderer
-from ..render.realgeometry import GeometrySettings
+from ..render.realgeometry import GeometrySettings, parse_modes
 from ..render.virtual import Placement
 from ..timing import stage_timer, warm_times
 from .bench_process import command_timings
 from .bench_scaling import peak_memory_1080p, scaling
 from .peers import oidn, peer_scene, render_with_aovs
 
-# The real-geometry modes the bench compares: the default, and the depth mesh with
-# extended planes (the beyond-screen issue's best mode on the eval scenes).
-MODES = {"screen": GeometrySettings(), "hybrid": GeometrySettings(mode="hybrid", extend_planes=True)}
+# The real-geometry modes the bench compares by default: the default mode first, the
+# paper's screen-space march alone, and hybrid with the extended planes.
+DEFAULT_MODES = ("hybrid", "screen", "hybrid+planes")
 EDIT_STEP_M = 0.01  # an edit moves the first object this far along world x and back
 PEER_SPP = 16
 
@@ -226,13 +226,14 @@ def peer_timings(renderer: Renderer, repeats: int) -> dict:
 
 @dataclass
 class BenchSettings:
-    """What the bench measures: ``modes`` (keys of MODES; the first one's figures are the
+    """What the bench measures: ``modes`` (labels as ``realgeometry.parse_modes`` reads
+    them, e.g. ``hybrid+planes``; the first one's figures are the
     record's top level), ``repeats`` per timing, the peer, the per-section profile; and in
     child processes: ``command_runs`` whole commands each (0: none), the 1920 x 1080 frame's
     peak memory, the scaling records."""
 
     repeats: int = 5
-    modes: tuple = ("screen", "hybrid")
+    modes: tuple = DEFAULT_MODES
     peer: bool = True
     profile: bool = False
     command_runs: int = 3
@@ -251,9 +252,13 @@ def run_bench(scene_path, settings: BenchSettings | None = None) -> dict:
     result: dict = {"by_mode": {}}
     peer_repeats = max(1, min(settings.repeats, 3))
     for i, mode in enumerate(settings.modes):
-        geometry = MODES[mode]
+        geometry = parse_modes(mode)[0]
         renderer = Renderer(replace(base, geometry=geometry))
-        record = {"real_geometry": mode, "extend_planes": geometry.extend_planes, "setup_s": renderer.setup_timings}
+        record = {
+            "real_geometry": geometry.mode,
+            "extend_planes": geometry.extend_planes,
+            "setup_s": renderer.setup_timings,
+        }
         record.update(frame_timings(renderer, settings.repeats))
         record["cold_setup_s"] = cold_setup(scene_path, geometry, peer_repeats)
         result["by_mode"][mode] = record

@@ -471,7 +471,7 @@ def load_scene(path: str | os.PathLike) -> Scene:
     )
     if march.growth <= 1:
         raise r.error("ss_growth", f"must be > 1, got {march.growth}")
-    mode = r.table.get("real_geometry", "screen")
+    mode = r.table.get("real_geometry", "hybrid")
     if mode not in REAL_GEOMETRY_MODES:
         raise r.error("real_geometry", f"expected one of {list(REAL_GEOMETRY_MODES)}, got {mode!r}")
     planes = r.table.get("extend_planes", False)

@@ -39,7 +39,7 @@ REAL_GEOMETRY_MODES = ("screen", "mesh", "hybrid")
 class GeometrySettings:
     """Real geometry beyond the screen (``[render] real_geometry``, ``extend_planes``)."""
 
-    mode: str = "screen"
+    mode: str = "hybrid"
     extend_planes: bool = False
     max_edge_ratio: float = 0.05  # a triangle edge longer than this x its depth crosses a depth edge: cut
     max_planes: int = 4
@@ -49,17 +49,51 @@ class GeometrySettings:
     min_distance_m: float = 0.03  # mesh hits nearer than this along the ray are the ray's own surface
 
 
+def mode_label(geometry: GeometrySettings) -> str:
+    """``screen``, ``hybrid``, ``hybrid+planes``, ...: a real-geometry mode as --real-geometry names it."""
+    return geometry.mode + ("+planes" if geometry.extend_planes else "")
+
+
+def parse_modes(text: str) -> list[GeometrySettings]:
+    """``screen,hybrid+planes`` -> the GeometrySettings of each; ValueError naming a bad one."""
+    modes = []
+    for part in (p.strip() for p in text.split(",") if p.strip()):
+        mode, _, planes = part.partition("+")
+        if mode not in REAL_GEOMETRY_MODES or planes not in ("", "planes"):
+            raise ValueError(f"unknown mode {part!r}: use one of {list(REAL_GEOMETRY_MODES)}, each optionally +planes")
+        modes.append(GeometrySettings(mode=mode, extend_planes=bool(planes)))
+    if not modes:
+        raise ValueError("no mode given")
+    return modes
+
+
 def depth_mesh_arrays(depth_m: np.ndarray, intr, cam_to_world: np.ndarray, max_edge_ratio: float):
     """(world vertices V x 3 float32 in metres, one per pixel in row-major order; faces F x 3
     uint32): the hole-free z-depth map as two triangles per pixel quad, without the triangles
     whose longest edge exceeds ``max_edge_ratio`` x their nearest depth (depth edges)."""
     h, w = depth_m.shape
-    p = backproject(depth_m, intr).reshape(-1, 3) @ cam_to_world[:3, :3].T + cam_to_world[:3, 3]
-    idx = np.arange(h * w).reshape(h, w)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
-    faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)])
-    edges = np.stack([np.linalg.norm(p[faces[:, i]] - p[faces[:, (i + 1) % 3]], axis=1) for i in range(3)])
-    faces = faces[edges.max(axis=0) < max_edge_ratio * depth_m.ravel()[faces].min(axis=1)]
+    grid = backproject(depth_m, intr).astype(np.float32)  # edge lengths do not change under the pose
+    p = grid.reshape(-1, 3) @ cam_to_world[:3, :3].T.astype(np.float32) + cam_to_world[:3, 3].astype(np.float32)
+
+    def length(a, b):
+        return np.sqrt(np.sum((a - b) ** 2, axis=-1))
+
+    # A quad's corners a (top left), b (top right), c (bottom left), d (bottom right); its
+    # triangles are (a, c, b) and (b, c, d), sharing the diagonal b-c.
+    a, b, c, d = grid[:-1, :-1], grid[:-1, 1:], grid[1:, :-1], grid[1:, 1:]
+    top, bottom, left, right, diagonal = length(a, b), length(c, d), length(a, c), length(b, d), length(b, c)
+    za, zb, zc, zd = depth_m[:-1, :-1], depth_m[:-1, 1:], depth_m[1:, :-1], depth_m[1:, 1:]
+    z_bc = np.minimum(zb, zc)
+    keep_first = np.maximum(np.maximum(left, diagonal), top) < max_edge_ratio * np.minimum(za, z_bc)
+    keep_second = np.maximum(np.maximum(diagonal, bottom), right) < max_edge_ratio * np.minimum(zd, z_bc)
+    idx = np.arange(h * w, dtype=np.uint32).reshape(h, w)
+    ia, ib, ic, id_ = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
+    faces = np.concatenate(
+        [
+            np.stack([ia[keep_first], ic[keep_first], ib[keep_first]], 1),
+            np.stack([ib[keep_second], ic[keep_second], id_[keep_second]], 1),
+        ]
+    )
     return p.astype(np.float32), faces.astype(np.uint32)
 
 

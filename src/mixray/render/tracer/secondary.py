@@ -104,8 +104,10 @@ def draw_secondary(prim: PrimaryHits, realmap, env, settings, glossy_scene: bool
     lobe_prob = dr.select(hit.glossy, settings.lobe_probability, 0.0) if glossy_scene else None
     wi, pdf_i, cos_i = sample_brdf(hit.wo, hit.n, hit.exponent, lobe_prob, u1, u2, rng)  # sample_BRDF
     env_secondary = env.draw(rng)
-    # Materialise what every ray cast below reads, so that no cast recomputes it.
-    dr.eval(hit, origin, d_env, l_env, pdf_env, wi, pdf_i, cos_i, env_secondary)
+    # Materialise the sampled directions and radiance, which every kernel below reads, so that
+    # none recomputes them; the primary hit's fields are gathered where they are read (a
+    # primary sample's secondaries are adjacent lanes: cheaper than writing them out).
+    dr.eval(d_env, l_env, pdf_env, wi, pdf_i, cos_i, env_secondary)
     samples = SecondarySamples(hit, origin, d_env, l_env, pdf_env, dr.dot(hit.n, d_env), wi, pdf_i, cos_i, lobe_prob)
     return samples, env_secondary
 
