@@ -40,6 +40,36 @@ def test_cone_table_bounds_the_radiance_in_every_cone():
         assert bound[k] >= values[inside].max(initial=0.0)
 
 
+def test_bound_holds_where_the_plate_is_brighter_than_its_light():
+    """A floor point under a ball of angular radius beta straight above it, in front of a
+    bright spot (radiance 10) that fills the ball's cone: the ball takes 10 pi sin^2(beta)
+    of E_r, so the composite changes by L_cam 10 pi sin^2(beta) / E_r. With E_r a third of
+    pi L_cam / exposure (an implied albedo of 3, as the demo's plate has under its map) the
+    change is 1.5 x the tolerance: the pixel must stay traced, which a bound taking E_r >=
+    pi L_cam / exposure (albedo <= 1) misses by the factor 3."""
+    from mixray.render.culling import CullInputs, cull_region
+
+    plate, exposure, spot = 0.5, 1.0, 10.0
+    e_r = np.pi * plate / exposure / 3.0
+    tolerance = 0.002
+    sin2_beta = 1.5 * tolerance * e_r / (spot * np.pi)  # the change: 1.5 x the tolerance
+    radius = np.sqrt(sin2_beta)  # the ball 1 m above the point
+    change = plate * spot * np.pi * sin2_beta / e_r
+    assert change == pytest.approx(1.5 * tolerance * plate)
+    inputs = CullInputs(
+        position=np.zeros((1, 1, 3)),
+        normal=np.array([[[0.0, 1.0, 0.0]]]),
+        plate=np.full((1, 1, 3), plate),
+        irradiance_lower=np.full((1, 1, 3), e_r),
+        real_radiance_max=plate / exposure,
+        cones=lambda d, beta: np.full(len(d), spot),
+        irradiance_max=0.0,
+        spheres=(np.array([[0.0, 1.0, 0.0]]), np.array([radius]), np.array([0.0])),
+        footprint=np.zeros((1, 1), bool),
+    )
+    assert cull_region(inputs, CullSettings(True, tolerance), reach_px=0).influence[0, 0]
+
+
 def far_ball_scene(tolerance=0.002):
     """A long floor seen 30 degrees down (the top rows 7 m away), a 2 cm ball near the camera: most of the
     floor is metres from the ball."""

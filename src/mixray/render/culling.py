@@ -6,9 +6,11 @@ at most |dE| <= Omega cos_max max(L_block, L_out): it can block at most the brig
 radiance arriving through the cone (the environment's there, or a real surface's), and it
 can send back at most the radiance it leaves with (k_d E_max / pi, the tracer's diffuse
 shading of a virtual hit), cos_max the largest cosine with the normal inside the cone.
-Real surfaces reflect at most what they receive (albedo <= 1), so E_r >= pi L_cam /
-exposure and the composite changes by at most exposure |dE| / pi: a pixel is culled where
-that bound is below ``max(tolerance L_cam, floor)`` in every channel. The culled pixels keep
+The composite L_cam E_rv / E_r then changes by at most L_cam |dE| / E_r. E_r, the tracer's
+real-only irradiance, does not depend on the virtual objects: a lower bound of it comes
+from one unculled frame of the capture (``real_irradiance_lower``), traced once and kept
+for every later frame and edit of it. A pixel is culled where the change's bound is below
+``max(tolerance L_cam, floor)`` in every channel. The culled pixels keep
 their plate (matte 1); the traced region is the influence region dilated by the filter's
 reach, so every pixel the composite takes from the tracer is filtered over traced
 neighbours alone. Bounding spheres of the objects' boxes make the bound conservative.
@@ -22,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+IRRADIANCE_WINDOW_PX = 5  # the lower bound of E_r: its minimum over this window of pixels ...
+IRRADIANCE_MARGIN = 0.5  # ... times this, for the noise of its one 16-spp frame
 CONE_LEVELS_DEG = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 48.0, 64.0, 96.0, 180.0)
 _GRID_ROWS = 64  # the cone table's lat-long rows (2.8-degree texels)
 
@@ -100,15 +104,16 @@ class CullRegion:
 @dataclass
 class CullInputs:
     """What the bound reads: the real surface (world points and unit normals, H x W x 3,
-    metres), the plate (H x W x 3 camera units), the exposure, the brightest real radiance
-    (env units), the environment's cone table and largest unoccluded irradiance (env units x
-    sr), the objects' bounding spheres (centres K x 3, radii K, metres) with their largest
-    diffuse albedo (K), and their screen footprint (H x W bool)."""
+    metres), the plate (H x W x 3 camera units), a lower bound of the tracer's real-only
+    irradiance E_r (H x W x 3, env units x sr; ``real_irradiance_lower``), the brightest
+    real radiance (env units), the environment's cone table and largest unoccluded
+    irradiance (env units x sr), the objects' bounding spheres (centres K x 3, radii K,
+    metres) with their largest diffuse albedo (K), and their screen footprint (H x W bool)."""
 
     position: np.ndarray
     normal: np.ndarray
     plate: np.ndarray
-    exposure: float
+    irradiance_lower: np.ndarray
     real_radiance_max: float
     cones: ConeRadiance
     irradiance_max: float
@@ -142,13 +147,22 @@ def irradiance_bound(inputs: CullInputs) -> np.ndarray:
 def cull_region(inputs: CullInputs, settings: CullSettings, reach_px: int) -> CullRegion:
     """The influence region (bound above the tolerance, or on the objects' footprint) and
     the traced pixels: it dilated by ``reach_px`` (the filter's reach) in a square."""
-    change = inputs.exposure * irradiance_bound(inputs) / np.pi  # camera units
-    allowed = np.maximum(settings.tolerance * inputs.plate.min(axis=2), settings.floor)
-    influence = (change > allowed) | inputs.footprint
+    relative = irradiance_bound(inputs)[..., None] / np.maximum(inputs.irradiance_lower, 1e-30)
+    change = inputs.plate * relative  # camera units, per channel
+    allowed = np.maximum(settings.tolerance * inputs.plate, settings.floor)
+    influence = (change > allowed).any(axis=2) | inputs.footprint
     traced = (
         ndimage.binary_dilation(influence, np.ones((2 * reach_px + 1,) * 2, bool)) if influence.any() else influence
     )
     return CullRegion(influence, np.flatnonzero(traced).astype(np.uint32))
+
+
+def real_irradiance_lower(e_r: np.ndarray) -> np.ndarray:
+    """A lower bound (H x W x 3, env units x sr) of the tracer's real-only irradiance from
+    one unculled 16-spp frame's E_r = E_dir_r + E_ind_r (H x W x 3): its minimum over
+    ``IRRADIANCE_WINDOW_PX`` pixels square, times ``IRRADIANCE_MARGIN``."""
+    window = (IRRADIANCE_WINDOW_PX, IRRADIANCE_WINDOW_PX, 1)
+    return IRRADIANCE_MARGIN * ndimage.minimum_filter(e_r, size=window, mode="nearest")
 
 
 def full_region(shape_hw) -> CullRegion:

@@ -12,9 +12,9 @@ import numpy as np
 from .. import backend
 from ..timing import stage_timer
 from . import tracer
-from .buffers import Buffers, to_numpy_buffers
+from .buffers import Buffers, to_numpy, to_numpy_buffers
 from .composite import Layers, composite, estimate_exposure
-from .culling import ConeRadiance, CullInputs, CullRegion, cull_region, full_region
+from .culling import ConeRadiance, CullInputs, CullRegion, cull_region, full_region, real_irradiance_lower
 from .environment import EnvSampler
 from .filtering import (
     FILL_RADIUS_PX,
@@ -61,6 +61,7 @@ class Renderer:
         self.env_source = env_source
         self.setup_timings: dict[str, float] = {}
         self._region = None  # (what it depends on, CullRegion)
+        self._irradiance_lower = None  # (what it depends on, H x W x 3 lower bound of E_r)
         self.tiling: Tiling | None = None  # how frames are traced in tiles (``tracer.Tiling``; None: as memory needs)
         with stage_timer(self.setup_timings, "real_world_map"):
             self.realmap = RealWorldMap(scene.capture, scene.march, surface)
@@ -119,7 +120,8 @@ class Renderer:
     def cull_region(self) -> CullRegion:
         """The pixels the objects can change (``render.culling``), traced with the filter's
         reach around them; every pixel when there is no object. Kept until the capture, the
-        environment, the exposure or an object changes."""
+        environment, the exposure or an object changes. The first region of a capture
+        traces one whole frame for the lower bound of its real-only irradiance."""
         if self._cones is None:
             with stage_timer(self.setup_timings, "cone_table"):
                 self._cones = (ConeRadiance(self.scene.environment), IrradianceMap(self.table).max)
@@ -137,7 +139,7 @@ class Renderer:
             position=np.stack([np.asarray(c) for c in rm.position_world], -1),
             normal=np.stack([np.asarray(c) for c in rm.normal_world], -1),
             plate=self.scene.capture.color,
-            exposure=float(self.exposure),
+            irradiance_lower=self._real_irradiance_lower(),
             real_radiance_max=float(self.scene.capture.color.max() / self.exposure),
             cones=self._cones[0],
             irradiance_max=self._cones[1],
@@ -146,6 +148,17 @@ class Renderer:
         )
         reach = self.filter.settings.max_radius_px + FILL_RADIUS_PX
         return cull_region(inputs, self.scene.cull, reach)
+
+    def _real_irradiance_lower(self) -> np.ndarray:
+        """``culling.real_irradiance_lower`` of one unculled frame of the current capture
+        (seed 0), kept until the capture, the environment or the exposure changes: E_r does
+        not depend on the virtual objects."""
+        key = (id(self.realmap), id(self.table), self.exposure)
+        if self._irradiance_lower is None or self._irradiance_lower[0] != key:
+            buffers = self.trace(self.trace_settings(seed=0))
+            e_r = to_numpy(buffers.E_dir_r + buffers.E_ind_r, self.realmap.shape_hw)
+            self._irradiance_lower = (key, real_irradiance_lower(e_r))
+        return self._irradiance_lower[1]
 
     def _build_filter(self) -> None:
         capture = self.scene.capture
