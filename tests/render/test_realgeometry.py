@@ -100,29 +100,54 @@ def test_extended_floor_occludes_a_sphere_as_its_rectangle_says():
 
 def test_default_mode_is_hybrid_without_planes(floor_scene_parts):
     """The default ("hybrid", no planes) builds the depth mesh and no planes; "screen" traces
-    the march alone and builds no real shapes."""
+    the march alone and builds no real shapes. A real pixel's rays keep the march's answer
+    in hybrid (only rays from virtual surfaces meet the mesh): the real buffers of the two
+    modes are the same, seed for seed."""
     capture, _ = floor_scene_parts
     renderer = Renderer(Scene(capture, constant_environment(), [], TraceSettings()))
     assert renderer.real_world.mode == "hybrid"
     assert renderer.real_geometry.mesh_scene is not None and renderer.real_geometry.planes == []
     screen = Scene(capture, constant_environment(), [], TraceSettings(), geometry=GeometrySettings("screen"))
-    renderer = Renderer(screen)
-    assert renderer.real_geometry is None and renderer.real_world.mode == "screen"
+    march = Renderer(screen)
+    assert march.real_geometry is None and march.real_world.mode == "screen"
+    hybrid_buffers, screen_buffers = (r.render(seed=2, filtered=False).buffers for r in (renderer, march))
+    for name in ("E_dir_r", "E_ind_r", "dist_dir_r_min", "dist_ind_r_min"):
+        assert np.array_equal(getattr(hybrid_buffers, name), getattr(screen_buffers, name)), name
 
 
 def test_planes_stand_only_for_unseen_geometry(floor_scene_parts):
-    """Rays from the visible floor itself never meet its own plane (origins on the plane's
-    inliers are its own points), so the bare floor's E_dir_r under a constant sky L stays pi
-    L with planes on: the mean over pixels within 4 standard errors of the table estimate."""
+    """Rays that leave the visible floor never meet its own plane (origins within twice the
+    RANSAC distance of a plane are its own points): 20 000 rays from the floor's pixels,
+    5 mm under the fitted plane as depth noise puts them, into grazing directions (1-10
+    degrees up, crossing the plane 3-30 cm away, some of them outside the image), traced
+    against the planes, hit nothing; without the own-plane rule many do. The bare floor's E_dir_r under a constant sky L stays pi L with planes on
+    (the mean over pixels within 4 standard errors of the table estimate)."""
+    import mitsuba as mi
+
     capture, _ = floor_scene_parts
     scene = Scene(capture, constant_environment(), [], TraceSettings(), geometry=GeometrySettings("screen", True))
     renderer = Renderer(scene)
     assert len(renderer.real_geometry.planes) == 1
+    rng = np.random.default_rng(3)
+    n_rays = 20_000
+    pixels = rng.integers(0, capture.shape[0] * capture.shape[1], n_rays)
+    position = np.stack([np.asarray(c)[pixels] for c in renderer.realmap.position_world], -1)
+    elevation = np.radians(rng.uniform(1.0, 10.0, n_rays))
+    azimuth = rng.uniform(0, 2 * np.pi, n_rays)
+    # World y points down: up is -y; the floor spans x and z.
+    d = np.stack([np.cos(elevation) * np.cos(azimuth), -np.sin(elevation), np.cos(elevation) * np.sin(azimuth)], -1)
+    origin = mi.Point3f((position + [0.0, 0.005, 0.0]).T.astype(np.float32))
+    direction = mi.Vector3f(d.T.astype(np.float32))
+
+    def hits():  # the planes alone (this mode has no depth mesh), as they answer the march's misses
+        return int(np.asarray(renderer.real_geometry.trace(origin, direction, mi.Bool(True))[0]).sum())
+
+    assert hits() == 0
+    renderer.real_geometry.settings = replace(renderer.real_geometry.settings, plane_distance_m=1e-4)
+    assert hits() > 1000  # the rule is what keeps them off
+    renderer.real_geometry.settings = scene.geometry
     e = np.mean([renderer.render(seed=s, filtered=False).buffers.E_dir_r[..., 1] for s in range(2)], axis=0)
     assert e.mean() == pytest.approx(np.pi, rel=0.01)
-    plain = Renderer(replace(scene, geometry=GeometrySettings()))
-    e_plain = np.mean([plain.render(seed=s, filtered=False).buffers.E_dir_r[..., 1] for s in range(2)], axis=0)
-    assert np.abs(e - e_plain).max() < 1e-6  # the plane blocked none of the floor's rays
 
 
 def test_a_depth_map_too_coarse_for_any_triangle_leaves_hybrid_to_the_march(tmp_path):

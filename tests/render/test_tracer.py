@@ -10,6 +10,8 @@ Every Monte Carlo comparison is split in two, each with its own error:
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -19,6 +21,7 @@ from mixray.io.scene_file import Scene
 from mixray.render.camera import Intrinsics
 from mixray.render.environment import LUMINANCE, constant_environment, make_environment
 from mixray.render.materials import Material
+from mixray.render.realgeometry import GeometrySettings
 from mixray.render.tracer import FOOTPRINT_SAMPLES, TraceSettings
 from mixray.render.virtual import VirtualObject
 
@@ -314,7 +317,10 @@ def test_real_to_virtual_bounce_is_the_form_factor_of_the_wall_the_march_sees():
     x0, z0, half_y = 0.3, 0.6, 0.2
     fin = rectangle([x0, 0.0, (z0 + depth) / 2], ((depth - z0) / 2, half_y), rotate=(0, -90, 0))  # plane x = x0
     aa, secondary = 4, 64
-    r = Renderer(Scene(capture, constant_environment(), [fin], TraceSettings(aa=aa, secondary=secondary)))
+    march_only = GeometrySettings("screen")  # the paper's march, which this test integrates
+    r = Renderer(
+        Scene(capture, constant_environment(), [fin], TraceSettings(aa=aa, secondary=secondary), geometry=march_only)
+    )
     b = r.render(seed=1, filtered=False).buffers
     on_fin = b.M == 0
     assert on_fin.sum() > 300
@@ -428,7 +434,9 @@ def test_phong_sphere_under_a_white_furnace_has_its_analytic_radiance():
         {"type": "sphere", "center": [0, 0, 3.0], "radius": 1.0},
         Material(type="phong", albedo=(k_d,) * 3, exponent=exponent, specular=(k_s,) * 3),
     )
-    r = Renderer(Scene(capture, constant_environment((radiance,) * 3), [ball], TraceSettings(aa=4, secondary=128)))
+    march_only = GeometrySettings("screen")  # the wall stays out of reach (the depth mesh would not)
+    scene = Scene(capture, constant_environment((radiance,) * 3), [ball], TraceSettings(aa=4, secondary=128))
+    r = Renderer(replace(scene, geometry=march_only))
     frame = r.render(seed=4, filtered=False)
     b = frame.buffers
     patch = (slice(11, 22), slice(11, 22))  # normals within ~20 degrees of the view

@@ -8,11 +8,11 @@ Modes (``[render] real_geometry``):
 * ``"mesh"``: the depth mesh (and the planes) alone;
 * ``"hybrid"``: the march's hit is accepted; where it misses (the ray left the image, went
   behind the camera, or passed behind the visible surfaces by more than their thickness),
-  the ray is traced against the planes, and against the depth mesh first where one of its
-  steps lay behind the visible surface. A ray whose steps all stayed in front of the
-  surface until it left the view frustum is not traced against the depth mesh: the mesh
-  lies inside the frustum, which a ray leaves once, so it could meet the mesh only between
-  two of the march's steps, where the march's own answer stands.
+  the ray is traced against the depth mesh and the planes, where it leaves a virtual
+  surface (a virtual pixel's secondary rays, a virtual hit's shadow ray). A real pixel's
+  rays keep the march's answer: its composite is the ratio E_rv / E_r of two estimates that
+  share every ray, in which a real occluder the march misses largely cancels, while a
+  virtual surface's light is the estimate itself (the method error sits there).
 
 Planes (``[render] extend_planes``) stand only for real geometry the camera did not see: a
 plane hit counts where it projects outside the image, behind the camera, or behind the
@@ -211,9 +211,10 @@ class RealGeometry:
             self.planes = dominant_planes(
                 p, radiance[::step, ::step].reshape(-1, 3), realmap.cam_to_world[:3, 3], settings
             )
-        # Per plane, as device arrays (new planes of a new frame need no new kernel): unit normal n
-        # and offset (p . n + offset = 0), rectangle centre, half-extent axes (axis / half
-        # extent, so a point's coordinates along them lie in [-1, 1]) and mean radiance.
+        # Per plane, as device arrays (a new frame's planes compile no new kernel unless their
+        # number changes): unit normal n and offset (p . n + offset = 0), rectangle centre,
+        # axes over half extents (a point's coordinates along them lie in [-1, 1] on the
+        # rectangle) and mean radiance.
         self._plane_arrays = None
         if self.planes:
 
@@ -231,17 +232,15 @@ class RealGeometry:
                 radiance=mi.Color3f(*device([pl.radiance for pl in self.planes])),
             )
 
-    def trace(self, origin, direction, active, mesh_active=None):
+    def trace(self, origin, direction, active):
         """(hit, distance in metres or +inf, radiance towards the origin in env units) of
-        world rays: the mesh for the rays of ``mesh_active`` (default: all ``active`` ones;
-        hits nearer than ``min_distance_m`` skipped: the ray's own surface), then, for the
-        rays it lets through, the planes."""
+        world rays: the mesh (hits nearer than ``min_distance_m`` skipped: the ray's
+        own surface), then, for the rays it lets through, the planes."""
         hit, t, radiance = mi.Bool(False), mi.Float(dr.inf), mi.Color3f(0.0)
         if self.mesh_scene is not None:
             t0 = self.settings.min_distance_m
-            on_mesh = active if mesh_active is None else active & mesh_active
-            si = self.mesh_scene.ray_intersect(mi.Ray3f(origin + direction * t0, direction), active=on_mesh)
-            hit = on_mesh & si.is_valid()
+            si = self.mesh_scene.ray_intersect(mi.Ray3f(origin + direction * t0, direction), active=active)
+            hit = active & si.is_valid()
             pixel, inside, seen = self._pixel(si.p, hit)
             t = dr.select(hit, si.t + t0, dr.inf)
             radiance = dr.gather(
@@ -300,20 +299,21 @@ class RealWorld:
         self.realmap, self.cam_radiance, self.geometry = realmap, cam_radiance, geometry
         self.mode = "screen" if geometry is None else geometry.settings.mode
 
-    def occlusion(self, origin, direction, active):
+    def occlusion(self, origin, direction, active, resolve=None):
         """(hit, distance in metres or +inf) of world rays against the real world."""
-        return self.trace(origin, direction, active)[:2]
+        return self.trace(origin, direction, active, resolve)[:2]
 
-    def trace(self, origin, direction, active):
+    def trace(self, origin, direction, active, resolve=None):
         """(hit, distance in metres or +inf, radiance in env units) of world rays (Algorithm 1's
         trace_ss_sray / trace_ss_iray in the "screen" mode); where the march runs and there
-        are real shapes (hybrid, or planes), they answer the rays the march misses, the
-        depth mesh those whose steps passed behind the visible surface (module docstring)."""
+        are real shapes (hybrid, or planes), they answer the march's misses among the rays
+        of ``resolve`` (default: all; the tracer passes the rays from virtual surfaces)."""
         if self.mode == "mesh":
             return self.geometry.trace(origin, direction, active)
-        hit, t, pixel, behind = self.realmap.march_behind(origin, direction, active)
+        hit, t, pixel = self.realmap.march(origin, direction, active)
         radiance = dr.gather(mi.Color3f, self.cam_radiance, pixel, hit)
         if self.geometry is None:
             return hit, t, radiance
-        g_hit, g_t, g_radiance = self.geometry.trace(origin, direction, active & ~hit, behind)
+        missed = active & ~hit if resolve is None else active & ~hit & resolve
+        g_hit, g_t, g_radiance = self.geometry.trace(origin, direction, missed)
         return hit | g_hit, dr.select(hit, t, g_t), dr.select(hit, radiance, g_radiance)

@@ -247,49 +247,40 @@ class RealWorldMap:
         return t, origin + t * direction, n
 
     def _march_steps(self, o, d, state, max_steps: int):
-        """Advance the march state (i, t, dz_prev, dz, hit, behind, going, uv_prev) until step
-        ``max_steps``.
+        """Advance the march state (i, t, dz_prev, dz, hit, going, uv_prev) until step ``max_steps``.
 
         A step hits where its point lies behind the surface (``z_far``) by less than the
         surface's thickness plus how far the step can have carried it there: the ray's own
         depth change over the step and the surface's depth change under the step's image
-        displacement (``depth_gradients``), so that a step crossing a slanted surface counts.
-        ``behind`` records whether any step's point lay behind the surface at all."""
+        displacement (``depth_gradients``), so that a step crossing a slanted surface counts."""
         s, intr = self.settings, self.intr
         step_fraction = 1.0 - 1.0 / s.growth  # step length / distance, geometric schedule
 
-        def cond(i, t, dz_prev, dz, hit, behind, going, uv_prev):
+        def cond(i, t, dz_prev, dz, hit, going, uv_prev):
             return going & (i < max_steps)
 
-        def body(i, t, dz_prev, dz, hit, behind, going, uv_prev):
+        def body(i, t, dz_prev, dz, hit, going, uv_prev):
             p = o + t * d
             u, v = intr.project_inv_z(p.x, p.y, dr.rcp(p.z))
             pixel, inside = self.pixel_index(u, v, p.z > s.near_m)
             z_far, g_x, g_y = unpack_march_texel(dr.gather(mi.UInt64, self.march_texels, pixel, inside))
             dz_prev, dz = dz, p.z - z_far
             under_step = dr.abs(u - uv_prev.x) * g_x + dr.abs(v - uv_prev.y) * g_y
-            behind |= inside & (dz > 0)
             hit = inside & (dz > 0) & (dz < s.thickness_m + dr.abs(d.z) * t * step_fraction + under_step)
             going = inside & ~hit
-            return i + 1, dr.select(hit, t, t * s.growth), dz_prev, dz, hit, behind, going, mi.Point2f(u, v)
+            return i + 1, dr.select(hit, t, t * s.growth), dz_prev, dz, hit, going, mi.Point2f(u, v)
 
-        labels = ("i", "t", "dz_prev", "dz", "hit", "behind", "going", "uv_prev")
-        return dr.while_loop(state, cond, body, labels=labels)
+        return dr.while_loop(state, cond, body, labels=("i", "t", "dz_prev", "dz", "hit", "going", "uv_prev"))
 
     def march(self, origin_world, dir_world, active):
         """trace_ss_ray: (hit, distance t in metres or +inf, hit pixel index)."""
-        return self.march_behind(origin_world, dir_world, active)[:3]
-
-    def march_behind(self, origin_world, dir_world, active):
-        """``march``, and whether the ray's steps passed behind the visible surface (hit or not)."""
         s = self.settings
         o = transform_point(self.world_to_cam, origin_world)
         d = rotate(self.world_to_cam, dir_world)
         uv = mi.Point2f(*self.intr.project(o.x, o.y, o.z))
-        zero, no = mi.Float(0.0), mi.Bool(False)
-        state = (mi.UInt32(0), mi.Float(s.t_start_m), zero, zero, no, no, mi.Bool(active), uv)
+        state = (mi.UInt32(0), mi.Float(s.t_start_m), mi.Float(0.0), mi.Float(0.0), mi.Bool(False), mi.Bool(active), uv)
         state = self._march_steps(o, d, state, s.steps)
-        i, t, dz_prev, dz, hit, behind, _, _ = state
+        i, t, dz_prev, dz, hit, _, _ = state
         # Refine linearly between the last point in front (dz_prev < 0) and the first behind.
         t_prev = t / s.growth
         crossed = hit & (dz_prev < 0) & (i > 1)
@@ -298,4 +289,4 @@ class RealWorldMap:
         p_hit = o + t_hit * d
         u, v = self.intr.project(p_hit.x, p_hit.y, p_hit.z)
         pixel, _ = self.pixel_index(u, v, hit)
-        return hit, t_hit, pixel, behind
+        return hit, t_hit, pixel

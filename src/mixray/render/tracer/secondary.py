@@ -124,7 +124,7 @@ def trace_secondary(prim: PrimaryHits, scene, settings) -> LaneEstimates:
     lit = s.cos_env > 0
     shadow_ray = mi.Ray3f(s.origin, s.d_env)
     hit_dist_v = virtual.hit_distance(shadow_ray, lit)  # trace_optix_sray
-    hit_r, hit_dist_r = real.occlusion(s.origin, s.d_env, lit)  # trace_ss_sray
+    hit_r, hit_dist_r = real.occlusion(s.origin, s.d_env, lit, ~is_real)  # trace_ss_sray
     e_sample = s.l_env * (dr.maximum(s.cos_env, 0.0) / s.pdf_env)
     unoccluded_r = lit & ~hit_r
     unoccluded_rv = unoccluded_r & ~dr.isfinite(hit_dist_v)
@@ -148,7 +148,7 @@ def trace_secondary(prim: PrimaryHits, scene, settings) -> LaneEstimates:
     valid = (s.cos_i > 0) & (s.pdf_i > 0)
     ray_ind = mi.Ray3f(s.origin, s.wi)
     hit_dist_v, l_ind_v = trace_virtual_iray(ray_ind, valid, real, virtual, env_secondary)
-    hit_r, hit_dist_r, l_ind_r = real.trace(s.origin, s.wi, valid)  # trace_ss_iray
+    hit_r, hit_dist_r, l_ind_r = real.trace(s.origin, s.wi, valid, ~is_real)  # trace_ss_iray
     nearest_virtual = dr.isfinite(hit_dist_v) & (hit_dist_v < hit_dist_r)
     # Nearer hit wins; only-virtual / only-real hits and misses are the cases line 37 omits.
     l_ind_rv = dr.select(nearest_virtual, l_ind_v, dr.select(hit_r, l_ind_r, zero))
