@@ -118,7 +118,12 @@ class Session:
         self.full_renderer.tiling = Tiling(self.settings.first_tile_rows, self._before_tile)
         self.exposure = float(self.full_renderer.exposure)
         small = replace(preview_capture(self.scene.capture, self.settings.preview_scale), exposure=self.exposure)
-        self.preview_renderer = Renderer(replace(self.scene, capture=small, objects=[replace(o) for o in self._parsed]))
+        # Previews trace the march alone: a sequence frame's preview then builds no depth mesh.
+        march_only = replace(self.scene.geometry, mode="screen", extend_planes=False)
+        preview_scene = replace(
+            self.scene, capture=small, objects=[replace(o) for o in self._parsed], geometry=march_only
+        )
+        self.preview_renderer = Renderer(preview_scene)
         self._rest = [object_frame_vertices(o) for o in self._parsed]
         self.surface = surface_at(self.full_renderer)
 
