@@ -27,7 +27,7 @@ import mitsuba as mi
 
 from ..io.scene_file import load_scene
 from ..render.pipeline import Renderer
-from ..render.realgeometry import GeometrySettings, parse_modes
+from ..render.realgeometry import GeometrySettings, mode_label, parse_modes
 from ..render.virtual import Placement
 from ..timing import stage_timer, warm_times
 from .bench_process import command_timings
@@ -36,7 +36,7 @@ from .peers import oidn, peer_scene, render_with_aovs
 
 # The real-geometry modes the bench compares by default: the default mode first, the
 # paper's screen-space march alone, and hybrid with the extended planes.
-DEFAULT_MODES = ("hybrid", "screen", "hybrid+planes")
+DEFAULT_MODES = (mode_label(GeometrySettings()), "screen", "hybrid+planes")
 EDIT_STEP_M = 0.01  # an edit moves the first object this far along world x and back
 PEER_SPP = 16
 

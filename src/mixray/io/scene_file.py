@@ -471,10 +471,10 @@ def load_scene(path: str | os.PathLike) -> Scene:
     )
     if march.growth <= 1:
         raise r.error("ss_growth", f"must be > 1, got {march.growth}")
-    mode = r.table.get("real_geometry", "hybrid")
+    mode = r.table.get("real_geometry", GeometrySettings.mode)
     if mode not in REAL_GEOMETRY_MODES:
         raise r.error("real_geometry", f"expected one of {list(REAL_GEOMETRY_MODES)}, got {mode!r}")
-    planes = r.table.get("extend_planes", False)
+    planes = r.table.get("extend_planes", GeometrySettings.extend_planes)
     if not isinstance(planes, bool):
         raise r.error("extend_planes", f"expected true or false, got {planes!r}")
     geometry = GeometrySettings(mode=mode, extend_planes=planes)
