@@ -1,8 +1,8 @@
 """Regenerate the ground-truth inputs (run: python examples/groundtruth/build.py [--spp N] [--probe]).
 
 For each scene folder here: color.exr (L_cam: Mitsuba path tracing of the real-only scene,
-max_depth 3), depth.exr (exact z-depth through our pixel centres) and groundtruth.exr
-(Mitsuba path tracing of real + virtual, max_depth 3), at 4096 spp by default; probe.exr
+every bounce), depth.exr (exact z-depth through our pixel centres) and groundtruth.exr
+(Mitsuba path tracing of real + virtual, every bounce), at 4096 spp by default; probe.exr
 (the probe protocol's environment map, eval/probe.py: the real-only scene path traced from
 the objects' centre, 512 x 256 at 1024 spp, seeded; ``--probe`` builds only these); and the
 shared unit sphere mesh (sphere.obj, 48 x 24 UV sphere with normals).

@@ -318,9 +318,9 @@ def test_real_to_virtual_bounce_is_the_form_factor_of_the_wall_the_march_sees():
     fin = rectangle([x0, 0.0, (z0 + depth) / 2], ((depth - z0) / 2, half_y), rotate=(0, -90, 0))  # plane x = x0
     aa, secondary = 4, 64
     march_only = GeometrySettings("screen")  # the paper's march, which this test integrates
-    r = Renderer(
-        Scene(capture, constant_environment(), [fin], TraceSettings(aa=aa, secondary=secondary), geometry=march_only)
-    )
+    # The plate's radiance at the hits (the fin's shadow on the wall is test_bounce's).
+    settings = TraceSettings(aa=aa, secondary=secondary, shadowed_bounce=False)
+    r = Renderer(Scene(capture, constant_environment(), [fin], settings, geometry=march_only))
     b = r.render(seed=1, filtered=False).buffers
     on_fin = b.M == 0
     assert on_fin.sum() > 300

@@ -269,3 +269,20 @@ def test_frame_range_selects_and_validates(plain_sequence, tmp_path):
     assert report["frames"] == [1, 2]
     with pytest.raises(mixray.InputError, match="selects no frame"):
         render_sequence(str(plain_sequence / "scene.toml"), str(tmp_path / "o"), opts(frames="7:9"))
+
+
+def test_bench_times_a_fused_sequence_on_its_fused_mesh(plain_sequence):
+    """``mixray bench`` on a fused [sequence] renders as render-seq does: hybrid traces the
+    fused mesh (all its faces), and each new frame's surface is cast from the fused map."""
+    from mixray.eval.bench import BenchSettings, run_bench
+    from mixray.io.scene_file import load_scene
+
+    path = str(plain_sequence / "scene.toml")
+    scene = load_scene(path)
+    fused, _ = batch.fuse(scene)
+    _, surface, _ = batch.frame_surface(scene, 0, fused)
+    settings = BenchSettings(repeats=1, modes=("hybrid", "screen"), peer=False, command_runs=0, memory=False)
+    result = run_bench(path, settings)
+    assert result["by_mode"]["hybrid"]["fused_mesh_triangles"] == len(surface.mesh.faces) > 0
+    assert "fused_mesh_triangles" not in result["by_mode"]["screen"]
+    assert result["new_frame_source"] == "sequence frames in turn, surfaces cast from the fused map"

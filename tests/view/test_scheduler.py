@@ -74,6 +74,36 @@ def test_previews_follow_edits_and_a_stale_full_frame_is_dropped():
         scheduler.stop()
 
 
+def test_an_isolated_edit_gets_its_full_frame_at_once_a_drag_waits_for_quiet():
+    """settle_s 1 s: an edit with none in the second before it has its full frame well within
+    that second; of two edits 0.1 s apart, the second's full frame waits until it is 1 s old
+    (the first, isolated, had one at once)."""
+    worker = Worker(full_s=0.0)
+    scheduler = Scheduler(worker, settle_s=1.0, max_frames=1, playback_fps=10.0)
+    scheduler.thread.start()
+    try:
+        assert scheduler.ready.wait(10)
+        scheduler.wait_for(0, "full", timeout=10)
+        time.sleep(1.0)
+        t0 = time.monotonic()
+        with scheduler.lock:
+            one = scheduler.submit(lambda: None)
+        scheduler.wait_for(one, "full", timeout=10)
+        assert time.monotonic() - t0 < 0.5
+        time.sleep(1.0)
+        with scheduler.lock:
+            scheduler.submit(lambda: None)
+        time.sleep(0.1)
+        t1 = time.monotonic()
+        with scheduler.lock:
+            three = scheduler.submit(lambda: None)
+        scheduler.wait_for(three, "full", timeout=10)
+        assert time.monotonic() - t1 >= 0.95
+        assert ("full", three - 1) in worker.calls  # the drag's first edit came alone: a tile would stop it
+    finally:
+        scheduler.stop()
+
+
 class TiledWorker(Worker):
     """A full frame of ``tiles`` tiles, asking the scheduler before each whether to go on,
     as ``Session`` does through ``render.tracer.Tiling``."""

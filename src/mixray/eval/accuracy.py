@@ -4,7 +4,7 @@ Per scene of groundtruth.SCENES (inputs and ground truth in examples/groundtruth
 * methods, each a composite in environment radiance units (exposure 1):
   ``mixray_filtered16`` (4 x 4 spp + filter), ``mixray_unfiltered16``, ``mixray_unfiltered1024``
   (the buffers of 64 frames accumulated: our converged answer), ``path_equal_time`` (Mitsuba
-  ``path``, max_depth 3, on the full mesh scene, at the largest power-of-two spp whose warm
+  ``path``, every bounce as the truth, on the full mesh scene, at the largest power-of-two spp whose warm
   time fits mixray_filtered16's) and ``path_equal_time_oidn`` (that image through Intel Open
   Image Denoise, colour only);
 * metrics against groundtruth.exr: RMSE, relMSE = mean((x - y)^2 / (y^2 + 0.01)), and FLIP
@@ -457,8 +457,10 @@ def write_report(results: dict, out_dir: str, machine: str) -> str:
         "planes answer part of them (the per-mode table above). The virtual objects, lit by sky the "
         "true scene hides, carry most of the squared method error (the virtual_pixels rows above).",
         "* Diffuse-only real surfaces: none here by construction (the synthetic real surfaces are diffuse).",
-        "* One bounce: both sides trace max_depth 3; mixray's real radiance at a secondary hit is "
-        "L_cam, which already holds that surface's own first bounce (a second bounce the truth lacks).",
+        "* Bounces: the truth holds every bounce of light. A real hit's radiance is L_cam, which holds "
+        "all of the real room's bounces, times its pixel's E_rv / E_r (the shadowed bounce: the "
+        "objects' shadow on the room, once); a virtual hit's radiance is its direct light alone, and "
+        "a real pixel's bounce light from other real pixels keeps the plate.",
         "* Depth quantisation: none here (exact float depth); on Kinect data it adds to the misses.",
         "* Real pixels the virtual objects do not change keep L_cam up to the E_rv / E_r noise.",
         "",

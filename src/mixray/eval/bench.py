@@ -11,6 +11,9 @@ cached before timing), with ``dr.sync_thread()`` around every clock read, median
   the depth map), alone and followed by OIDN on its albedo and normal AOVs;
 * with ``profile``, the time of each stage's sections.
 
+A ``[sequence]`` scene with fusion is timed as ``render-seq`` renders it: each frame's map
+is the fused surface at its pose, so the hybrid modes trace the fused mesh.
+
 Whole-process timings (``command_s``, ``peer_command_s``, peak memory, scaling) are in
 ``eval.bench_process`` and ``eval.bench_scaling``.
 """
@@ -29,6 +32,7 @@ from ..io.scene_file import load_scene
 from ..render.pipeline import Renderer
 from ..render.realgeometry import GeometrySettings, mode_label, parse_modes
 from ..render.virtual import Placement
+from ..sequence.batch import frame_surface, fuse
 from ..timing import stage_timer, warm_times
 from .bench_process import command_timings
 from .bench_scaling import peak_memory_1080p, scaling
@@ -137,17 +141,21 @@ def profile_sections(renderer: Renderer, repeats: int) -> dict:
     return {k: statistics.median(r.get(k, 0.0) for r in runs) for k in runs[0]}
 
 
-def _new_capture(scene, k: int):
-    """A new capture of ``scene`` read from its files: the sequence's frame ``k`` (cycling
-    through the selection), else the scene file's capture read again."""
-    if scene.sequence is not None:
-        return scene.sequence.capture(k % len(scene.sequence.frames))
-    return load_scene(scene.path).capture
+def _new_capture(scene, k: int, fused=None):
+    """(capture, surface) of a new capture of ``scene`` read from its files: the sequence's
+    frame ``k`` (cycling through the selection) with its surface ray-cast from ``fused``
+    (``sequence.fusion.FusedMap``; None: the single-frame map), else the scene file's
+    capture read again."""
+    if scene.sequence is None:
+        return load_scene(scene.path).capture, None
+    capture, surface, _ = frame_surface(scene, k % len(scene.sequence.frames), fused)
+    return capture, surface
 
 
-def frame_timings(renderer: Renderer, repeats: int) -> dict:
+def frame_timings(renderer: Renderer, repeats: int, fused=None) -> dict:
     """Warm frame, new-capture and edit times of ``renderer`` (medians, s), its stages and
-    culled fraction; the renderer's capture and placements are restored afterwards."""
+    culled fraction; the renderer's capture and placements are restored afterwards
+    (``fused``: a sequence's fused map, which each new frame's surface is cast from)."""
     stage_runs: list[dict] = []
     frames: list = []
 
@@ -160,22 +168,24 @@ def frame_timings(renderer: Renderer, repeats: int) -> dict:
     out = {
         "frame_s_median": statistics.median(frame_times),
         "frame_s_all": frame_times,
-        "stages_s": {k: statistics.median(r[k] for r in stage_runs) for k in ("trace", "filter", "composite")},
+        "stages_s": {
+            k: statistics.median(r.get(k, 0.0) for r in stage_runs) for k in ("trace", "bounce", "filter", "composite")
+        },
         "culled_fraction": float(frames[-1].culled.mean()) if frames[-1].culled is not None else 0.0,
     }
     scene = renderer.scene
-    original = scene.capture
+    original = (scene.capture, None) if fused is None else _new_capture(scene, 0, fused)
 
     def new_frame():
-        renderer.set_capture(_new_capture(scene, len(frames)))
+        renderer.set_capture(*_new_capture(scene, len(frames), fused))
         frames.append(renderer.render(seed=len(frames), filtered=True))
 
     times, _ = warm_times(new_frame, repeats)
-    renderer.set_capture(original)
+    renderer.set_capture(*original)
     out["new_frame_s_median"] = statistics.median(times)
-    out["new_frame_source"] = (
-        "sequence frames in turn" if scene.sequence is not None else "the scene file's capture files read again"
-    )
+    out["new_frame_source"] = "the scene file's capture files read again"
+    if scene.sequence is not None:
+        out["new_frame_source"] = "sequence frames in turn" + (", surfaces cast from the fused map" if fused else "")
     if renderer.virtual.empty:
         return out
     home = renderer.virtual.objects[0].placement
@@ -251,15 +261,22 @@ def run_bench(scene_path, settings: BenchSettings | None = None) -> dict:
     base = load_scene(scene_path)
     result: dict = {"by_mode": {}}
     peer_repeats = max(1, min(settings.repeats, 3))
+    fused, surface = None, None
+    if base.sequence is not None and base.sequence.fusion is not None:
+        fused, _ = fuse(base)
+        capture, surface = _new_capture(base, 0, fused)
+        base = replace(base, capture=capture)
     for i, mode in enumerate(settings.modes):
         geometry = parse_modes(mode)[0]
-        renderer = Renderer(replace(base, geometry=geometry))
+        renderer = Renderer(replace(base, geometry=geometry), surface=surface)
         record = {
             "real_geometry": geometry.mode,
             "extend_planes": geometry.extend_planes,
             "setup_s": renderer.setup_timings,
         }
-        record.update(frame_timings(renderer, settings.repeats))
+        if renderer.real_geometry is not None and renderer.real_geometry.fused is not None:
+            record["fused_mesh_triangles"] = int(renderer.real_geometry.fused.face_count())
+        record.update(frame_timings(renderer, settings.repeats, fused))
         record["cold_setup_s"] = cold_setup(scene_path, geometry, peer_repeats)
         result["by_mode"][mode] = record
         if i > 0:

@@ -2,10 +2,10 @@
 
 For each scene (``SCENES``):
 * the camera image L_cam = Mitsuba ``path`` of the real-only scene (diffuse real surfaces,
-  max_depth 3: direct light plus one indirect bounce, the light paths our estimator
-  computes), in environment radiance units (so the capture's exposure is 1);
+  every bounce: ``MAX_DEPTH``), in environment radiance units (so the capture's exposure
+  is 1), as a camera photographs the real room;
 * the exact z-depth through each pixel centre (our camera model, the same rays);
-* the ground-truth composite = Mitsuba ``path`` of real + virtual, same depth.
+* the ground-truth composite = Mitsuba ``path`` of real + virtual, every bounce too.
 ``build(name, folder)`` writes them as ``color.exr``, ``depth.exr`` and ``groundtruth.exr``
 next to the scene's mixray scene file (``examples/groundtruth/NAME/scene.toml``), which
 names the virtual objects, the environment and the camera; the real geometry lives here.
@@ -31,7 +31,9 @@ from ..render.environment import euler_xyz_matrix
 from ..render.virtual import load_shapes
 from .peers import material_bsdf, mitsuba_envmap, mitsuba_sensor
 
-MAX_DEPTH = 3  # Mitsuba path length: camera -> surface -> surface -> environment
+# Mitsuba path length: unlimited, Russian roulette from the fifth bounce (Mitsuba's default,
+# what a user's path tracer runs): the truth is physics, every bounce of light.
+MAX_DEPTH = -1
 
 
 # --- the scenes ----------------------------------------------------------------------------

@@ -159,14 +159,21 @@ def depth_mesh(capture, depth_filled_m: np.ndarray, albedo: np.ndarray | None = 
 
 
 def peer_scene(
-    scene, depth_filled_m: np.ndarray, spp: int = 16, albedo: np.ndarray | None = None, objects: bool = True, planes=()
+    scene,
+    depth_filled_m: np.ndarray,
+    spp: int = 16,
+    albedo: np.ndarray | None = None,
+    objects: bool = True,
+    planes=(),
+    max_depth: int = 3,
 ):
     """The Mitsuba peer of a scene (``io.scene_file.Scene``) as mixray knows it: the filled
     depth map as a mesh (``depth_mesh``), the virtual objects (unless ``objects`` is False),
     ``planes`` ((``realgeometry.Plane``, RGB albedo) pairs: rectangles, as hybrid mode's
-    extended planes), the environment, Mitsuba ``path`` at max depth 3, seen by the
-    capture's pinhole camera. The one builder of the peer for ``bench`` (its timings),
-    ``eval.same_input`` and ``scripts/peer_render.py``."""
+    extended planes), the environment, Mitsuba ``path`` at ``max_depth`` (3: the bench's
+    peer; -1: every bounce, as ``eval.same_input`` runs it against a truth of every bounce),
+    seen by the capture's pinhole camera. The one builder of the peer for ``bench`` (its
+    timings), ``eval.same_input`` and ``scripts/peer_render.py``."""
     intr, (h, w) = scene.capture.intrinsics, scene.capture.shape
     shapes = {f"object_{i}_{k}": shape for i, o in enumerate(scene.objects) for k, shape in enumerate(load_shapes(o))}
     quads = {
@@ -180,7 +187,7 @@ def peer_scene(
     return mi.load_dict(
         {
             "type": "scene",
-            "integrator": {"type": "path", "max_depth": 3},
+            "integrator": {"type": "path", "max_depth": max_depth},
             "sensor": mitsuba_sensor(intr, scene.capture.cam_to_world, w, h, spp),
             "env": mitsuba_envmap(scene.environment),
             "real": depth_mesh(scene.capture, depth_filled_m, albedo),
@@ -190,11 +197,13 @@ def peer_scene(
     )
 
 
-def render_with_aovs(mts_scene, spp: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def render_with_aovs(
+    mts_scene, spp: int, seed: int = 0, max_depth: int = 3
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(colour, albedo, shading normal), each H x W x 3 float32, of one Mitsuba ``path`` render
-    (max depth 3) with the AOVs OIDN takes as auxiliary images."""
+    (at ``max_depth``, as ``peer_scene``'s) with the AOVs OIDN takes as auxiliary images."""
     aov = mi.load_dict(
-        {"type": "aov", "aovs": "albedo:albedo,nn:sh_normal", "integrator": {"type": "path", "max_depth": 3}}
+        {"type": "aov", "aovs": "albedo:albedo,nn:sh_normal", "integrator": {"type": "path", "max_depth": max_depth}}
     )
     image = np.array(mi.render(mts_scene, integrator=aov, spp=spp, seed=seed), np.float32)
     return tuple(np.ascontiguousarray(image[..., k : k + 3]) for k in (0, 3, 6))

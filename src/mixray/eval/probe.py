@@ -2,7 +2,7 @@
 
 A user photographs the environment where the object will stand (a 360-degree camera or a
 mirror ball at the insertion point; Debevec 1998), so the map already shows the room around
-it. ``probe_map`` makes that map for a ground-truth scene: Mitsuba ``path`` (max depth 3)
+it. ``probe_map`` makes that map for a ground-truth scene: Mitsuba ``path`` (every bounce)
 of the real-only scene traced from the virtual objects' centre (the centre of their
 bounding spheres) in every direction, texel by texel of an equirectangular image in
 mixray's lat-long convention (``environment.latlong_to_direction``, env frame = world

@@ -10,6 +10,7 @@ from the capture as mixray sees it.
   real (M < 1: covered by a virtual object, where the plate still shows the real surface,
   or on its silhouette, where E_r rests on a few samples) take E_r of the nearest wholly
   real pixel.
+* Mitsuba ``path`` traces every bounce (``groundtruth.MAX_DEPTH``), as the truth does.
 * Differential composite: a real pixel shows L_cam + (I_with - I_without), the change the
   objects make to the peer's own render of the real-only mesh; a virtual pixel shows
   I_with; a silhouette pixel mixes the two by its real fraction M (the objects' coverage,
@@ -37,6 +38,7 @@ import numpy as np
 
 from ..render.camera import backproject
 from .filter_quality import corrected_rmse, rmse
+from .groundtruth import MAX_DEPTH
 from .peers import oidn, peer_scene, render_with_aovs
 
 CURVE_SPP = (1, 2, 4, 8, 16, 32, 64)
@@ -100,8 +102,8 @@ class SameInputPeer:
         albedo = real_albedo(l_cam_env, cls.real_irradiance(converged))
         quads = plane_albedos(planes, scene.capture, depth_filled_m, albedo)
         return cls(
-            peer_scene(scene, depth_filled_m, albedo=albedo, planes=quads),
-            peer_scene(scene, depth_filled_m, albedo=albedo, objects=False, planes=quads),
+            peer_scene(scene, depth_filled_m, albedo=albedo, planes=quads, max_depth=MAX_DEPTH),
+            peer_scene(scene, depth_filled_m, albedo=albedo, objects=False, planes=quads, max_depth=MAX_DEPTH),
             l_cam_env,
             np.asarray(converged.M, np.float32),
         )
@@ -114,7 +116,7 @@ class SameInputPeer:
     def render_denoised(self, spp: int, seed: int = 0) -> np.ndarray:
         """The differential composite through OIDN, with the with-objects render's albedo and
         normal AOVs (what a user of the peer would run)."""
-        with_objects, albedo, normal = render_with_aovs(self.with_objects, spp, seed)
+        with_objects, albedo, normal = render_with_aovs(self.with_objects, spp, seed, MAX_DEPTH)
         return oidn(self._composite(with_objects, spp, seed), albedo, normal)
 
     def _composite(self, with_objects: np.ndarray, spp: int, seed: int) -> np.ndarray:

@@ -73,6 +73,7 @@ SCHEMA = {
         "max_pixels",
         "cull",
         "cull_tolerance",
+        "shadowed_bounce",
     },
 }
 
@@ -457,7 +458,10 @@ def load_scene(path: str | os.PathLike) -> Scene:
         aa=r.number("aa", 4, integer=True, minimum=1, maximum=MAX_SAMPLES),
         secondary=r.number("secondary", 4, integer=True, minimum=1, maximum=MAX_SAMPLES),
         seed=r.number("seed", 0, integer=True, minimum=0, maximum=2**63 - 1),
+        shadowed_bounce=r.table.get("shadowed_bounce", TraceSettings.shadowed_bounce),
     )
+    if not isinstance(trace.shadowed_bounce, bool):
+        raise r.error("shadowed_bounce", f"expected true or false, got {trace.shadowed_bounce!r}")
     if trace.aa * trace.secondary > MAX_SAMPLES:
         raise r.error(
             "secondary", f"aa x secondary must be <= {MAX_SAMPLES} samples a pixel, got {trace.aa * trace.secondary}"

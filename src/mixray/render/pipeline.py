@@ -12,8 +12,8 @@ import numpy as np
 from .. import backend
 from ..timing import stage_timer
 from . import tracer
-from .buffers import Buffers, to_numpy, to_numpy_buffers
-from .composite import Layers, composite, estimate_exposure
+from .buffers import SPECS, Buffers, to_numpy, to_numpy_buffers
+from .composite import Layers, composite, estimate_exposure, irradiance_ratio
 from .culling import ConeRadiance, CullInputs, CullRegion, cull_region, full_region, real_irradiance_lower
 from .environment import EnvSampler
 from .filtering import (
@@ -28,7 +28,7 @@ from .realgeometry import RealGeometry, RealWorld
 from .realworld import RealWorldMap, Surface
 from .spectrum import detect_sun, environment_power, power_band
 from .temporal import TemporalAccumulator, View
-from .tracer import Tiling, TraceScene, TraceSettings
+from .tracer import Tiling, TraceScene, TraceSettings, bounce
 from .virtual import VirtualScene
 
 
@@ -243,6 +243,23 @@ class Renderer:
         the filter stage); ``pixels``: the row-major pixel indices to trace (default all)."""
         return tracer.trace(self.trace_scene, settings, profile, pixels, self.tiling)
 
+    def _shadowed_bounce(self, settings: TraceSettings, device_buffers: Buffers, buffers: Buffers, profile=None):
+        """(device, NumPy) buffers with the virtual pixels' bounce light traced again from real
+        pixels that carry this frame's E_rv / E_r (``tracer.bounce``)."""
+        virtual_px = np.flatnonzero(buffers.M.ravel() < 1.0).astype(np.uint32)
+        if virtual_px.size == 0:
+            return device_buffers, buffers
+        scene = bounce.shadowed_scene(self.trace_scene, irradiance_ratio(buffers))
+        again = tracer.trace(scene, settings, profile, virtual_px, self.tiling)
+        merged = bounce.merge_bounce(device_buffers, again, device_buffers.M < 1.0)
+        shape = self.realmap.shape_hw
+        host = {
+            k: to_numpy(getattr(merged, k), shape, SPECS[k].dtype)
+            for k in bounce.BOUNCE_BUFFERS
+            if getattr(merged, k) is not None
+        }
+        return merged, replace(buffers, **host)
+
     def render(
         self,
         seed: int | None = None,
@@ -267,6 +284,9 @@ class Renderer:
         with stage_timer(timings, "trace"):
             device_buffers = self.trace(settings, profile, None if region is None else region.traced)
             buffers = to_numpy_buffers(device_buffers, self.realmap.shape_hw)
+        if settings.shadowed_bounce and not self.virtual.empty:
+            with stage_timer(timings, "bounce"):
+                device_buffers, buffers = self._shadowed_bounce(settings, device_buffers, buffers, profile)
         traced, spp = buffers, None
         if history is not None:
             with stage_timer(timings, "temporal"):

@@ -3,8 +3,10 @@ and work items (apply the edits, a preview, a full frame, an accumulated frame, 
 sequence frame) chosen one at a time, so that a newer edit always comes first.
 
 Rules: a preview follows every change, before newer edits are applied; the pending edits are
-drained and applied together (a run of moves of one object as its last move); a full frame starts only once no edit has come for ``settle_s``; a
-frame that finishes after a newer edit was received is dropped (``stale``); a frame is
+drained and applied together (a run of moves of one object as its last move); a full frame
+starts once no edit has come for ``settle_s``, or at once after the preview of an isolated
+edit (none came in the ``settle_s`` before it: a click, not a drag, whose next event would
+interrupt it at a tile); a frame that finishes after a newer edit was received is dropped (``stale``); a frame is
 published only if it is newer than the one on show (edit id, then a new sequence frame,
 then full over preview, then more samples). Full and accumulated frames are traced in
 tiles (``render.tracer.Tiling``); before each tile the worker asks ``urgent`` and raises
@@ -85,6 +87,7 @@ class Scheduler:
         self.listeners: list = []
         self.stopped = False
         self.last_edit_t = 0.0
+        self.isolated = False  # the last edit came alone: none in the settle_s before it
         self.applied = self.previewed = 0
         self.full_done: int | None = None
         self.playing = False
@@ -103,6 +106,7 @@ class Scheduler:
         with self.lock:
             self.edit_id += 1
             now = time.monotonic()
+            self.isolated = now - self.last_edit_t >= self.settle_s
             self.received["preview"][self.edit_id] = self.received["full"][self.edit_id] = self.last_edit_t = now
             self.ops.append(Op(self.edit_id, apply, future, key))
             self.lock.notify_all()
@@ -212,7 +216,7 @@ class Scheduler:
             if self.playing and now >= self.next_tick:
                 self.next_tick = now + 1.0 / self.playback_fps
                 return WorkItem("advance", self.applied, self.advance)
-            quiet = now - self.last_edit_t >= self.settle_s
+            quiet = self.isolated or now - self.last_edit_t >= self.settle_s
             if not self.playing and quiet and self.full_done != self.applied:
                 self.full_done = edit = self.applied
                 return WorkItem("full", edit, partial(self.worker.full, edit))

@@ -27,6 +27,9 @@ class TraceSettings:
     secondary: int = 4  # secondary samples per primary sample
     seed: int = 0
     lobe_probability: float = 0.75  # share of Phong-lobe directions on glossy virtual surfaces
+    # A virtual surface's bounce light from a real pixel carries the objects' shadow on it:
+    # the plate times that pixel's E_rv / E_r, from a second pass over the virtual pixels.
+    shadowed_bounce: bool = True
 
 
 def offset_origin(pos, n, dist):
