@@ -190,14 +190,23 @@ def frame_timings(renderer: Renderer, repeats: int, fused=None) -> dict:
         return out
     home = renderer.virtual.objects[0].placement
 
-    def edit():
+    def edit_then_frame():
+        """An edit, then a frame of the edited scene: the pair's ratio is free of the drift
+        between separate rounds."""
         step = EDIT_STEP_M * (len(frames) % 2 * 2 - 1)
-        renderer.move_object(0, replace(home, translate=(home.translate[0] + step, *home.translate[1:])))
-        frames.append(renderer.render(seed=len(frames), filtered=True))
+        t: dict = {}
+        with stage_timer(t, "edit"):
+            renderer.move_object(0, replace(home, translate=(home.translate[0] + step, *home.translate[1:])))
+            frames.append(renderer.render(seed=len(frames), filtered=True))
+        with stage_timer(t, "frame"):
+            frames.append(renderer.render(seed=len(frames), filtered=True))
+        return t
 
-    times, _ = warm_times(edit, repeats)
+    edit_then_frame()  # untimed: the moved geometry's first kernels
+    pairs = [edit_then_frame() for _ in range(repeats)]
     renderer.move_object(0, Placement(home.translate, home.rotate, home.scale))
-    out["edit_s_median"] = statistics.median(times)
+    out["edit_s_median"] = statistics.median(p["edit"] for p in pairs)
+    out["edit_over_frame_paired"] = statistics.median(p["edit"] / p["frame"] for p in pairs)
     return out
 
 
