@@ -82,9 +82,19 @@ def trace(
         if tiling.before_tile is not None:
             tiling.before_tile()
         chunk = ids[tile_of == tile]
-        lanes = mi.UInt32(chunk)
+        lanes = device_copy(chunk)
         frame = scatter_to_frame(trace_pixels(scene, settings, lanes, chunk, profile), lanes, n_pixels, frame)
     return frame
+
+
+def device_copy(indices: np.ndarray):
+    """A copy of NumPy ``indices`` in Dr.Jit's own memory (mi.UInt32). An array made from
+    NumPy maps its memory, and a kernel that reads it as vectors is compiled for the
+    address's alignment, which differs from one NumPy array to the next; a gather is not."""
+    host = mi.UInt32(np.ascontiguousarray(indices, np.uint32))
+    owned = dr.gather(mi.UInt32, host, dr.arange(mi.UInt32, len(indices)))
+    dr.eval(owned)
+    return owned
 
 
 def trace_pixels(scene: TraceScene, settings: TraceSettings, ids, ids_numpy: np.ndarray, profile=None) -> Buffers:

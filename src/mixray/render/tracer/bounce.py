@@ -29,11 +29,11 @@ MAX_RATIO = 2.0  # a 16-spp ratio is clipped to [0, this]: an object can at most
 def shadowed_scene(scene, ratio: np.ndarray):
     """``scene`` (``tracer.TraceScene``) whose real pixels' radiance is multiplied by
     ``ratio`` (H x W x 3, E_rv / E_r per pixel and channel, clipped to [0, MAX_RATIO])."""
-    r = np.clip(ratio, 0.0, MAX_RATIO).reshape(-1, 3)
-    # Copied into Dr.Jit's own (aligned) memory: a kernel reading host memory of another
-    # alignment would be compiled anew.
-    factor = mi.Color3f(*(dr.copy(mi.Float(np.ascontiguousarray(r[:, c]))) for c in range(3)))
-    dr.eval(factor)
+    flat = mi.Float(np.ascontiguousarray(np.clip(ratio, 0.0, MAX_RATIO), np.float32).ravel())
+    # Gathered, not read as a vector: a vector load of host memory is compiled for its
+    # alignment, which differs from one NumPy array to the next (a new kernel each time).
+    texel = dr.arange(mi.UInt32, dr.width(flat) // 3) * 3
+    factor = mi.Color3f(*(dr.gather(mi.Float, flat, texel + c) for c in range(3)))
     radiance = scene.cam_radiance * factor
     dr.eval(radiance)
     real = scene.real_world()
