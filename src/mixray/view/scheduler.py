@@ -6,9 +6,9 @@ Rules: a preview follows every change, before newer edits are applied; the pendi
 drained and applied together (a run of moves of one object as its last move); a full frame
 starts once no edit has come for ``settle_s``, or at once after the preview of an isolated
 edit (none came in the ``settle_s`` before it: a click, not a drag, whose next event would
-interrupt it at a tile); a frame that finishes after a newer edit was received is dropped (``stale``); a frame is
-published only if it is newer than the one on show (edit id, then a new sequence frame,
-then full over preview, then more samples). Full and accumulated frames are traced in
+interrupt it at a tile); a frame that finishes after a newer edit was received is dropped
+(``stale``); a frame is published only if it is newer than the one on show (edit id, then a
+new sequence frame, then full over preview, then more samples). Full and accumulated frames are traced in
 tiles (``render.tracer.Tiling``); before each tile the worker asks ``urgent`` and raises
 ``Interrupted`` where an op or a due playback frame waits: the frame is dropped and the
 waiting work runs at once (a Dr.Jit kernel cannot be cancelled, a tile is short).

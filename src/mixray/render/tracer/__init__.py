@@ -87,12 +87,14 @@ def trace(
     return frame
 
 
-def device_copy(indices: np.ndarray):
-    """A copy of NumPy ``indices`` in Dr.Jit's own memory (mi.UInt32). An array made from
-    NumPy maps its memory, and a kernel that reads it as vectors is compiled for the
-    address's alignment, which differs from one NumPy array to the next; a gather is not."""
-    host = mi.UInt32(np.ascontiguousarray(indices, np.uint32))
-    owned = dr.gather(mi.UInt32, host, dr.arange(mi.UInt32, len(indices)))
+def device_copy(values: np.ndarray, dtype=None):
+    """A copy of the 1-D NumPy ``values`` in Dr.Jit's own memory (``dtype``, default
+    mi.UInt32). An array made from NumPy maps its memory, and a kernel that reads it as
+    vectors is compiled for the address's alignment, which differs from one NumPy array to
+    the next; a gather is not."""
+    dtype = dtype or mi.UInt32
+    host = dtype(np.ascontiguousarray(values))
+    owned = dr.gather(dtype, host, dr.arange(mi.UInt32, len(values)))
     dr.eval(owned)
     return owned
 

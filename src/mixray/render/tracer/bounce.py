@@ -4,9 +4,9 @@ The plate shows the real room without the virtual objects, so a real surface in 
 shadow still sends the object the light it sends the camera without it (the floor under a
 sphere lights the sphere's underside as if the sphere cast no shadow). A diffuse real
 surface's radiance with the objects is L_cam E_rv / E_r: the plate times the pixel's
-irradiance ratio, the composite's own matte. ``trace_shadowed_bounce`` traces the virtual
-pixels again with that radiance at their real hits, from the ratio of the frame's first
-pass: the same seeds give the same rays, so only the buffers of the virtual surfaces'
+irradiance ratio, the composite's own matte. ``Renderer.render`` traces the virtual pixels
+again through ``shadowed_scene``, with that radiance at their real hits from the ratio of
+the frame's first pass, and takes their bounce light with ``merge_bounce``: the same seeds give the same rays, so only the buffers of the virtual surfaces'
 bounce light (``BOUNCE_BUFFERS``) change. Hits off the image (a plane, the fused colour)
 keep their radiance.
 """
@@ -21,6 +21,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..realgeometry import RealWorld
+from . import device_copy
 
 BOUNCE_BUFFERS = ("E_ind_v", "L_glossy", "L_glossy_scene")  # the virtual surfaces' light from real hits
 MAX_RATIO = 2.0  # a 16-spp ratio is clipped to [0, this]: an object can at most double a surface's light
@@ -29,11 +30,8 @@ MAX_RATIO = 2.0  # a 16-spp ratio is clipped to [0, this]: an object can at most
 def shadowed_scene(scene, ratio: np.ndarray):
     """``scene`` (``tracer.TraceScene``) whose real pixels' radiance is multiplied by
     ``ratio`` (H x W x 3, E_rv / E_r per pixel and channel, clipped to [0, MAX_RATIO])."""
-    flat = mi.Float(np.ascontiguousarray(np.clip(ratio, 0.0, MAX_RATIO), np.float32).ravel())
-    # Gathered, not read as a vector: a vector load of host memory is compiled for its
-    # alignment, which differs from one NumPy array to the next (a new kernel each time).
-    texel = dr.arange(mi.UInt32, dr.width(flat) // 3) * 3
-    factor = mi.Color3f(*(dr.gather(mi.Float, flat, texel + c) for c in range(3)))
+    r = np.clip(ratio, 0.0, MAX_RATIO).astype(np.float32).reshape(-1, 3)
+    factor = mi.Color3f(*(device_copy(r[:, c], mi.Float) for c in range(3)))
     radiance = scene.cam_radiance * factor
     dr.eval(radiance)
     real = scene.real_world()
