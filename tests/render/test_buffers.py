@@ -104,3 +104,55 @@ def test_object_id_is_zero_on_real_pixels_and_names_the_object_elsewhere():
     u_right = int(round(INTR.fx * 0.4 / 1.5 + INTR.cx))
     assert b2.object_id[int(round(INTR.cy)), u_right] == 2
     assert b2.object_id[int(round(INTR.cy)), int(round(INTR.cx))] == 1
+
+
+def test_per_pixel_buffers_are_the_means_and_extremes_of_their_lanes():
+    """accumulate's scatters from the secondary wavefront equal NumPy's reductions of the
+    same lanes read back: each kind's mean over its own lanes (real lanes for E_*_r/rv,
+    virtual ones for E_*_v and L_glossy), the share of real lanes, the nearest hit and the
+    steepest occluder slope; and they are the same bit for bit when traced again."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from mixray.render import buffers as buffer_stage
+    from mixray.render.tracer import footprint_samples, trace_primary, trace_secondary
+
+    objects = [rectangle([0.0, 0.0, 1.5], (0.3, 0.3), rotate=(0, 180, 0))]
+    renderer = Renderer(Scene(plane_capture([0, 0, 3.0], [0, 0, -1], INTR, W, H), constant_environment(), objects))
+    settings = renderer.trace_settings(seed=5)
+    scene = renderer.trace_scene
+    ids = np.arange(W * H, dtype=np.uint32)
+    per_pixel = settings.aa * settings.secondary
+
+    def trace_once():
+        prim = trace_primary(scene.realmap, scene.virtual, settings, mi.UInt32(ids))
+        prim.lobe_expected = mi.Color3f(0.0)
+        lanes = trace_secondary(prim, scene, settings)
+        dr.eval(lanes)
+        footprint = footprint_samples(scene.realmap, scene.virtual, settings, ids)
+        return lanes, buffer_stage.accumulate(prim, lanes, settings.aa, settings.secondary, footprint)
+
+    lanes, out = trace_once()
+    _, again = trace_once()
+
+    def per_lane(x):  # (pixels, lanes of a pixel[, 3])
+        a = np.asarray(x, np.float64)
+        return (a.T if a.ndim == 2 else a).reshape(W * H, per_pixel, *a.shape[:-1])
+
+    real = per_lane(lanes.is_real).astype(bool)
+    n_real, n_virt = real.sum(1), (~real).sum(1)
+    assert 0 < n_virt.sum() < real.size  # both kinds of lane are present
+    for name, lane_value, count in (
+        ("E_dir_r", lanes.e_dir_r, n_real),
+        ("E_ind_rv", lanes.e_ind_rv, n_real),
+        ("E_dir_v", lanes.e_dir_v, n_virt),
+        ("E_ind_v", lanes.e_ind_v, n_virt),
+    ):
+        want = per_lane(lane_value).sum(1) / np.maximum(count, 1)[:, None]
+        got = np.asarray(getattr(out, name), np.float64)
+        np.testing.assert_allclose(got.T if got.ndim == 2 else got, want, rtol=1e-5, atol=1e-7, err_msg=name)
+    np.testing.assert_allclose(np.asarray(out.M), n_real / per_pixel, rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(out.dist_dir_min), per_lane(lanes.dist_dir).min(1).astype(np.float32))
+    np.testing.assert_array_equal(np.asarray(out.lambda_ind_max), per_lane(lanes.lambda_ind).max(1).astype(np.float32))
+    for name in ("E_dir_r", "E_ind_v", "dist_ind_min", "lambda_dir_max"):
+        assert np.array_equal(np.asarray(getattr(out, name)), np.asarray(getattr(again, name))), name

@@ -237,3 +237,21 @@ def test_march_catches_every_step_that_crosses_a_slanted_floor():
     assert reaches.mean() > 0.5
     missed = (~hit[reaches]).mean()
     assert missed < 1e-3, f"{missed:.1%} of the crossings missed"
+
+
+def test_holes_take_the_depth_of_the_nearest_measured_pixel():
+    """Zero depth takes the nearest measured pixel's depth: a hole across the edge of a 1 m
+    and a 3 m region takes 1 m in its columns nearer the 1 m pixels, 3 m in those nearer the
+    3 m ones (the columns next to the edge, where the two distances are within the 5 x 5
+    chamfer estimate's error, are not checked); a measured pixel keeps its depth."""
+    from mixray.render.realworld import fill_holes
+
+    depth = np.full((20, 30), 1.0, np.float32)
+    depth[:, 15:] = 3.0
+    depth[5:15, 5:25] = 0.0  # a hole across the edge at column 15
+    filled = fill_holes(depth)
+    assert np.all(filled > 0)
+    np.testing.assert_array_equal(filled[depth > 0], depth[depth > 0])
+    rows = slice(5, 15)
+    # Columns 5-12 are nearer the 1 m pixels (left, above, below), 17-24 nearer the 3 m ones.
+    assert np.all(filled[rows, 5:13] == 1.0) and np.all(filled[rows, 17:25] == 3.0)

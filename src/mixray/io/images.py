@@ -156,7 +156,12 @@ def read_exr(path: str) -> dict[str, np.ndarray]:
 
 
 def write_png(path: str, linear_rgb: np.ndarray) -> None:
-    """8-bit sRGB PNG of a linear image (clipped to [0, 1])."""
-    import imageio.v3 as iio
+    """8-bit sRGB PNG of a linear image (clipped to [0, 1]), through OpenCV (a quarter of
+    imageio's time, and no imageio import on a render's path)."""
+    import cv2
 
-    iio.imwrite(path, (linear_to_srgb(linear_rgb) * 255 + 0.5).astype(np.uint8), extension=".png")
+    srgb = (linear_to_srgb(linear_rgb) * 255 + 0.5).astype(np.uint8)
+    if not cv2.imwrite(
+        path, np.ascontiguousarray(srgb[..., ::-1] if srgb.ndim == 3 else srgb), [cv2.IMWRITE_PNG_COMPRESSION, 3]
+    ):
+        raise OSError(f"{path}: OpenCV could not write the PNG")

@@ -243,41 +243,51 @@ def accumulate(prim, lanes, aa: int, secondary: int, footprint) -> Buffers:
     ``tracer.FootprintSums``, pooled with the primary samples into k_V, real_fraction and
     each kind's surface."""
     per_pixel = aa * secondary
-    # One kernel for all lanes: block reductions read materialised arrays, and each would
-    # otherwise re-trace the whole secondary wavefront.
-    dr.eval(lanes)
-    w_real = mi.Float(lanes.is_real)
-    n_real = dr.block_sum(w_real, per_pixel)
-    n_virt = per_pixel - n_real
+    # Every per-pixel reduction is a scatter from the secondary wavefront's own kernel, each
+    # vector's lanes combined in registers first (a pixel's lanes are adjacent): no per-lane
+    # array is written to memory.
+    pixel = dr.arange(mi.UInt32, dr.width(lanes.is_real)) // per_pixel
 
-    def mean(x, count):  # x: 0 on the lanes of the other kind (the tracer's selects)
-        return dr.block_sum(x, per_pixel) / dr.maximum(count, 1.0)
+    def reduce(op, value, identity):
+        target = dr.full(type(value), identity, dr.width(value) // per_pixel)
+        dr.scatter_reduce(op, target, value, pixel, mode=dr.ReduceMode.Local)
+        return target
 
-    no_glossy = dr.zeros(mi.Color3f, dr.width(w_real))
-    sun = lanes.e_sun_r is not None
-    out = dict(
-        E_dir_r=mean(lanes.e_dir_r, n_real),
-        E_dir_rv=mean(lanes.e_dir_rv, n_real),
-        E_ind_r=mean(lanes.e_ind_r, n_real),
-        E_ind_rv=mean(lanes.e_ind_rv, n_real),
-        E_dir_v=mean(lanes.e_dir_v, n_virt),
-        E_sun_r=mean(lanes.e_sun_r, n_real) if sun else None,
-        E_sun_rv=mean(lanes.e_sun_rv, n_real) if sun else None,
-        E_sun_v=mean(lanes.e_sun_v, n_virt) if sun else None,
-        E_ind_v=mean(lanes.e_ind_v, n_virt),
-        L_glossy=mean(no_glossy if lanes.glossy is None else lanes.glossy, n_virt),
-        L_glossy_free=mean(no_glossy if lanes.glossy_free is None else lanes.glossy_free, n_virt),
-        L_glossy_scene=mean(no_glossy if lanes.glossy_scene is None else lanes.glossy_scene, n_virt),
-        M=n_real / per_pixel,
+    estimates = dict(
+        n_real=mi.Float(lanes.is_real),
+        E_dir_r=lanes.e_dir_r,
+        E_dir_rv=lanes.e_dir_rv,
+        E_ind_r=lanes.e_ind_r,
+        E_ind_rv=lanes.e_ind_rv,
+        E_sun_r=lanes.e_sun_r,
+        E_sun_rv=lanes.e_sun_rv,
+        E_dir_v=lanes.e_dir_v,
+        E_ind_v=lanes.e_ind_v,
+        E_sun_v=lanes.e_sun_v,
+        L_glossy=lanes.glossy,
+        L_glossy_free=lanes.glossy_free,
+        L_glossy_scene=lanes.glossy_scene,
+    )
+    sums = {k: reduce(dr.ReduceOp.Add, v, 0.0) for k, v in estimates.items() if v is not None}
+    extremes = {
         **{
-            f"{k}_min": dr.block_reduce(dr.ReduceOp.Min, getattr(lanes, k), per_pixel)
+            f"{k}_min": reduce(dr.ReduceOp.Min, getattr(lanes, k), dr.inf)
             for k in ("dist_dir", "dist_ind", "dist_dir_r", "dist_ind_r")
         },
         **{
-            f"{k}_max": dr.block_reduce(dr.ReduceOp.Max, getattr(lanes, k), per_pixel)
+            f"{k}_max": reduce(dr.ReduceOp.Max, getattr(lanes, k), -dr.inf)
             for k in ("lambda_dir", "lambda_ind", "lambda_dir_r", "lambda_ind_r")
         },
-    )
+    }
+    dr.eval(sums, extremes)  # one kernel: reading a scatter's target would launch it alone
+    n_real = sums.pop("n_real")
+    n_virt = per_pixel - n_real
+    real_kind = ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv", "E_sun_r", "E_sun_rv")
+    out = {k: v / dr.maximum(n_real if k in real_kind else n_virt, 1.0) for k, v in sums.items()}
+    no_glossy = dr.zeros(mi.Color3f, dr.width(n_real))  # a scene without glossy materials
+    out |= {k: out.get(k, no_glossy) for k in ("L_glossy", "L_glossy_free", "L_glossy_scene")}
+    out |= {k: out.get(k) for k in ("E_sun_r", "E_sun_rv", "E_sun_v")}  # None: no sun split
+    out.update(extremes, M=n_real / per_pixel)
     # Per primary sample quantities.
     pw_real = mi.Float(prim.is_real)
     pw_virt = 1.0 - pw_real

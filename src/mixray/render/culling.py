@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 IRRADIANCE_WINDOW_PX = 5  # the lower bound of E_r: its minimum over this window of pixels ...
 IRRADIANCE_MARGIN = 0.5  # ... times this, for the noise of its one 16-spp frame
@@ -52,6 +51,8 @@ class ConeRadiance:
     about that direction."""
 
     def __init__(self, environment):
+        from scipy import ndimage  # here, not at import: a frame without culling needs no SciPy
+
         radiance = environment.radiance.max(axis=2)
         fy, fx = max(1, radiance.shape[0] // _GRID_ROWS), max(1, radiance.shape[1] // (2 * _GRID_ROWS))
         rows, cols = radiance.shape[0] // fy, radiance.shape[1] // fx  # a smaller map is used as is
@@ -147,6 +148,8 @@ def irradiance_bound(inputs: CullInputs) -> np.ndarray:
 def cull_region(inputs: CullInputs, settings: CullSettings, reach_px: int) -> CullRegion:
     """The influence region (bound above the tolerance, or on the objects' footprint) and
     the traced pixels: it dilated by ``reach_px`` (the filter's reach) in a square."""
+    from scipy import ndimage
+
     relative = irradiance_bound(inputs)[..., None] / np.maximum(inputs.irradiance_lower, 1e-30)
     change = inputs.plate * relative  # camera units, per channel
     allowed = np.maximum(settings.tolerance * inputs.plate, settings.floor)
@@ -161,6 +164,8 @@ def real_irradiance_lower(e_r: np.ndarray) -> np.ndarray:
     """A lower bound (H x W x 3, env units x sr) of the tracer's real-only irradiance from
     one unculled 16-spp frame's E_r = E_dir_r + E_ind_r (H x W x 3): its minimum over
     ``IRRADIANCE_WINDOW_PX`` pixels square, times ``IRRADIANCE_MARGIN``."""
+    from scipy import ndimage
+
     window = (IRRADIANCE_WINDOW_PX, IRRADIANCE_WINDOW_PX, 1)
     return IRRADIANCE_MARGIN * ndimage.minimum_filter(e_r, size=window, mode="nearest")
 

@@ -19,10 +19,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import drjit as dr
 import mitsuba as mi
 import numpy as np
-from scipy import ndimage
 
 from .camera import backproject, face_against, rotate, transform_point
 from .capture import Capture
@@ -38,12 +38,18 @@ def depth_noise_sigma(z_m: np.ndarray) -> np.ndarray:
 
 
 def fill_holes(depth_m: np.ndarray) -> np.ndarray:
-    """Replace zero depth by the nearest measured depth."""
+    """Replace zero depth by the nearest measured depth (OpenCV's 5 x 5 chamfer estimate of
+    the Euclidean distance: exact to a few per cent, ties broken by scan order)."""
     holes = depth_m <= 0
     if not holes.any():
         return depth_m.astype(np.float32)
-    idx = ndimage.distance_transform_edt(holes, return_distances=False, return_indices=True)
-    return depth_m[tuple(idx)].astype(np.float32)
+    if holes.all():
+        raise ValueError("the depth map has no measured pixel")
+    _, label = cv2.distanceTransformWithLabels(holes.astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    measured = ~holes
+    depth_of_label = np.zeros(label.max() + 1, np.float32)
+    depth_of_label[label[measured]] = depth_m[measured]  # each measured pixel is its own label
+    return depth_of_label[label]
 
 
 def bilateral_depth(

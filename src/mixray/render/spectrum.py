@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.special import sph_harm_y
 
 from ..io.cache import disk_cached
 from .environment import LUMINANCE
@@ -29,6 +28,8 @@ def environment_power(radiance: np.ndarray, l_max: int = 64) -> np.ndarray:
     normalised associated Legendre functions, on a map box-filtered to about 2 (l_max + 1)
     rows.
     """
+    from scipy.special import sph_harm_y  # here: a cached map's run needs no SciPy
+
     lum = radiance @ LUMINANCE
     l_max = min(l_max, lum.shape[0] // 2 - 1)  # what the map's rows can resolve
     rows = 2 * (l_max + 1)

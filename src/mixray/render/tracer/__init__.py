@@ -45,14 +45,16 @@ class TraceScene:
         return self.real or RealWorld(self.realmap, self.cam_radiance, None)
 
 
-MAX_WAVEFRONT_LANES = 1 << 23  # secondary lanes traced at once: a 640 x 480 frame at 16 spp is 4.9 M
+# Secondary lanes traced at once (a 640 x 480 frame at 16 spp is 4.9 M, so 3 tiles): a tile's
+# memory is reused by the next, which spares a process's first frame most of its page faults.
+MAX_WAVEFRONT_LANES = 1 << 21
 
 
 @dataclass
 class Tiling:
     """How a frame is traced in tiles of whole rows: ``rows`` per tile (rounded down to a
-    multiple of 4, the strata's tile; None: the most that ``MAX_WAVEFRONT_LANES`` allows,
-    one tile where the frame fits) and ``before_tile``, called before each tile, which may
+    multiple of 4, the strata's tile; None: tiles of equal height, as few as
+    ``MAX_WAVEFRONT_LANES`` allows, one where the frame fits) and ``before_tile``, called before each tile, which may
     raise to abandon the frame (an interactive session's newer edit)."""
 
     rows: int | None = None
@@ -74,8 +76,14 @@ def trace(
     per_pixel = settings.aa * settings.secondary
     if pixels is None and tiling == Tiling() and n_pixels * per_pixel <= MAX_WAVEFRONT_LANES:
         return trace_pixels(scene, settings, dr.arange(mi.UInt32, n_pixels), ids, profile)
-    most_rows = MAX_WAVEFRONT_LANES // (width * per_pixel)
-    rows = max(4, min(most_rows, tiling.rows or most_rows) // 4 * 4)
+    most_rows = max(4, MAX_WAVEFRONT_LANES // (width * per_pixel))
+    if tiling.rows is not None:
+        rows = max(4, min(most_rows, tiling.rows) // 4 * 4)
+    elif len(ids) * per_pixel <= MAX_WAVEFRONT_LANES:  # a subset that fits: one tile
+        rows = scene.realmap.height
+    else:  # as few tiles as the bound allows, of equal height
+        tiles = -(-scene.realmap.height // most_rows)
+        rows = 4 * -(-scene.realmap.height // (4 * tiles))
     tile_of = ids // (rows * width)
     frame = None
     for tile in np.unique(tile_of):
