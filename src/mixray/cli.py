@@ -18,6 +18,9 @@ app = typer.Typer(
     help="Physically based mixed-reality rendering of RGB-D captures with virtual objects.",
 )
 
+# Set by ``main`` (the console script), not by an in-process caller such as a test's runner.
+_END_PROCESS_WHEN_DONE = False
+
 DEVICE_HELP = "Compute backend: 'cpu' (Dr.Jit LLVM, Embree) or 'cuda' (Dr.Jit CUDA, OptiX)."
 
 
@@ -107,6 +110,12 @@ def render(
     Example: mixray render examples/groundtruth/desk/scene.toml --out out/gt_desk --seed 1 --outputs all
     """
     run_scene(scene, out, seed, not no_filter, device, outputs)
+    if _END_PROCESS_WHEN_DONE:
+        # The outputs are on disk: end without tearing down Dr.Jit's and Mitsuba's memory
+        # (a gigabyte at 640 x 480), which a user would wait for to no end.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
 
 
 @app.command("render-seq")
@@ -520,5 +529,12 @@ def flatland(
     typer.echo(json.dumps({"fig2": result["fig2"], "random": result["random"]}, indent=2, default=float))
 
 
-if __name__ == "__main__":
+def main() -> None:
+    """The console script: the app, and a ``render`` that ends its process once written."""
+    global _END_PROCESS_WHEN_DONE
+    _END_PROCESS_WHEN_DONE = True
     app()
+
+
+if __name__ == "__main__":
+    main()
