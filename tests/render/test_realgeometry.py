@@ -32,6 +32,30 @@ def test_depth_mesh_is_cut_at_a_depth_step():
     assert len(faces) == 2 * (H - 1) * (W - 2)  # all quads but the column of quads across the step
 
 
+def test_a_coarser_depth_mesh_keeps_the_frame_and_the_cut():
+    """Vertices every 2nd pixel (the renderer's default) on the same two planes: the mesh
+    spans the whole frame (its last row and column are vertices, 1 px from the ones before:
+    W and H are even), no triangle crosses the step, and every quad off it is kept; the
+    cut rule is per pixel of spacing: a surface 2 % deeper per pixel, whose edges are mostly
+    above 2.5 % of its depth per pixel (so its 2-pixel edges mostly above 5 %), keeps every
+    quad at either spacing."""
+    depth = np.where(np.arange(W)[None, :] < W // 2, 1.0, 2.0).astype(np.float32) * np.ones((H, 1), np.float32)
+    vertices, faces = depth_mesh_arrays(depth, INTR, np.eye(4), max_edge_ratio=0.05, stride=2)
+    rows, cols = H // 2 + 1, W // 2 + 1
+    assert len(vertices) == rows * cols
+    corners = vertices[[0, -1], :2] / vertices[[0, -1], 2:]  # the first and last pixel's rays
+    np.testing.assert_allclose(corners, [[-39.5 / 60, -29.5 / 60], [39.5 / 60, 29.5 / 60]], atol=1e-6)
+    z = vertices[:, 2][faces]
+    assert np.all(z.max(axis=1) - z.min(axis=1) < 1e-6)
+    assert len(faces) == 2 * (rows - 1) * (cols - 2)  # one column of quads spans the step
+    steep = np.exp(0.02 * np.arange(W))[None, :].astype(np.float32) * np.ones((H, 1), np.float32)
+    all_quads = 2 * (H - 1) * (W - 1)
+    assert len(depth_mesh_arrays(steep, INTR, np.eye(4), max_edge_ratio=0.025)[1]) < 0.1 * all_quads
+    for stride, (n_rows, n_cols) in ((1, (H, W)), (2, (rows, cols))):
+        _, faces = depth_mesh_arrays(steep, INTR, np.eye(4), max_edge_ratio=0.05, stride=stride)
+        assert len(faces) == 2 * (n_rows - 1) * (n_cols - 1), stride
+
+
 def render_sphere_over_floor(mode: str, planes: bool, seeds=range(4)):
     """A grey virtual sphere floating above a real floor seen 50 degrees from above, under a
     constant white sky: (the renderer, mean E_dir_v over the frames, the last frame)."""

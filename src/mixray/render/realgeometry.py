@@ -41,7 +41,8 @@ class GeometrySettings:
 
     mode: str = "hybrid"
     extend_planes: bool = False
-    max_edge_ratio: float = 0.05  # a triangle edge longer than this x its depth crosses a depth edge: cut
+    max_edge_ratio: float = 0.05  # a triangle edge longer than this x its depth per pixel crosses a depth edge: cut
+    mesh_stride_px: int = 2  # the depth mesh's vertices every this many pixels
     max_planes: int = 4
     plane_distance_m: float = 0.015  # RANSAC inlier distance
     plane_min_fraction: float = 0.08  # a plane holds at least this share of the pixels
@@ -67,13 +68,20 @@ def parse_modes(text: str) -> list[GeometrySettings]:
     return modes
 
 
-def depth_mesh_arrays(depth_m: np.ndarray, intr, cam_to_world: np.ndarray, max_edge_ratio: float):
-    """(world vertices V x 3 float32 in metres, one per pixel in row-major order; faces F x 3
-    uint32): the hole-free z-depth map as two triangles per pixel quad, without the triangles
-    whose longest edge exceeds ``max_edge_ratio`` x their nearest depth (depth edges)."""
+def depth_mesh_arrays(depth_m: np.ndarray, intr, cam_to_world: np.ndarray, max_edge_ratio: float, stride: int = 1):
+    """(world vertices V x 3 float32 in metres, faces F x 3 uint32): the hole-free z-depth map
+    as two triangles per quad of a vertex grid every ``stride`` pixels (the last row and
+    column always in it; vertices in row-major order), without the triangles whose longest
+    edge exceeds ``max_edge_ratio`` x their nearest depth per pixel of their quad's spacing
+    (depth edges)."""
     h, w = depth_m.shape
-    grid = backproject(depth_m, intr).astype(np.float32)  # edge lengths do not change under the pose
+    rows = np.unique(np.r_[np.arange(0, h, stride), h - 1])
+    cols = np.unique(np.r_[np.arange(0, w, stride), w - 1])
+    grid = backproject(depth_m, intr)[np.ix_(rows, cols)].astype(np.float32)  # edges keep their length posed
+    depth_m = depth_m[np.ix_(rows, cols)]
     p = grid.reshape(-1, 3) @ cam_to_world[:3, :3].T.astype(np.float32) + cam_to_world[:3, 3].astype(np.float32)
+    h, w = depth_m.shape
+    limit = max_edge_ratio * np.maximum.outer(np.diff(rows), np.diff(cols))  # per quad, for its pixel spacing
 
     def length(a, b):
         return np.sqrt(np.sum((a - b) ** 2, axis=-1))
@@ -84,8 +92,8 @@ def depth_mesh_arrays(depth_m: np.ndarray, intr, cam_to_world: np.ndarray, max_e
     top, bottom, left, right, diagonal = length(a, b), length(c, d), length(a, c), length(b, d), length(b, c)
     za, zb, zc, zd = depth_m[:-1, :-1], depth_m[:-1, 1:], depth_m[1:, :-1], depth_m[1:, 1:]
     z_bc = np.minimum(zb, zc)
-    keep_first = np.maximum(np.maximum(left, diagonal), top) < max_edge_ratio * np.minimum(za, z_bc)
-    keep_second = np.maximum(np.maximum(diagonal, bottom), right) < max_edge_ratio * np.minimum(zd, z_bc)
+    keep_first = np.maximum(np.maximum(left, diagonal), top) < limit * np.minimum(za, z_bc)
+    keep_second = np.maximum(np.maximum(diagonal, bottom), right) < limit * np.minimum(zd, z_bc)
     idx = np.arange(h * w, dtype=np.uint32).reshape(h, w)
     ia, ib, ic, id_ = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
     faces = np.concatenate(
@@ -196,7 +204,11 @@ class RealGeometry:
                 mesh = self.fused
             else:
                 vertices, faces = depth_mesh_arrays(
-                    realmap.depth_filled_m, realmap.intr, realmap.cam_to_world, settings.max_edge_ratio
+                    realmap.depth_filled_m,
+                    realmap.intr,
+                    realmap.cam_to_world,
+                    settings.max_edge_ratio,
+                    settings.mesh_stride_px,
                 )
                 # Every edge cut (pixels coarser than the edge rule allows): no mesh to meet.
                 mesh = mitsuba_mesh("depth_mesh", vertices, faces) if len(faces) else None
