@@ -253,21 +253,9 @@ def accumulate(prim, lanes, aa: int, secondary: int, footprint) -> Buffers:
         dr.scatter_reduce(op, target, value, pixel, mode=dr.ReduceMode.Local)
         return target
 
-    estimates = dict(
-        n_real=mi.Float(lanes.is_real),
-        E_dir_r=lanes.e_dir_r,
-        E_dir_rv=lanes.e_dir_rv,
-        E_ind_r=lanes.e_ind_r,
-        E_ind_rv=lanes.e_ind_rv,
-        E_sun_r=lanes.e_sun_r,
-        E_sun_rv=lanes.e_sun_rv,
-        E_dir_v=lanes.e_dir_v,
-        E_ind_v=lanes.e_ind_v,
-        E_sun_v=lanes.e_sun_v,
-        L_glossy=lanes.glossy,
-        L_glossy_free=lanes.glossy_free,
-        L_glossy_scene=lanes.glossy_scene,
-    )
+    irradiance = ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv", "E_sun_r", "E_sun_rv", "E_dir_v", "E_ind_v", "E_sun_v")
+    estimates = {"n_real": mi.Float(lanes.is_real), **{k: getattr(lanes, k.lower()) for k in irradiance}}
+    estimates |= {"L_glossy": lanes.glossy, "L_glossy_free": lanes.glossy_free, "L_glossy_scene": lanes.glossy_scene}
     sums = {k: reduce(dr.ReduceOp.Add, v, 0.0) for k, v in estimates.items() if v is not None}
     extremes = {
         **{
@@ -282,8 +270,8 @@ def accumulate(prim, lanes, aa: int, secondary: int, footprint) -> Buffers:
     dr.eval(sums, extremes)  # one kernel: reading a scatter's target would launch it alone
     n_real = sums.pop("n_real")
     n_virt = per_pixel - n_real
-    real_kind = ("E_dir_r", "E_dir_rv", "E_ind_r", "E_ind_rv", "E_sun_r", "E_sun_rv")
-    out = {k: v / dr.maximum(n_real if k in real_kind else n_virt, 1.0) for k, v in sums.items()}
+    # Each kind's mean over its own lanes: real lanes for *_r and *_rv, virtual ones otherwise.
+    out = {k: v / dr.maximum(n_real if k.endswith(("_r", "_rv")) else n_virt, 1.0) for k, v in sums.items()}
     no_glossy = dr.zeros(mi.Color3f, dr.width(n_real))  # a scene without glossy materials
     out |= {k: out.get(k, no_glossy) for k in ("L_glossy", "L_glossy_free", "L_glossy_scene")}
     out |= {k: out.get(k) for k in ("E_sun_r", "E_sun_rv", "E_sun_v")}  # None: no sun split

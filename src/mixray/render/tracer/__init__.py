@@ -54,8 +54,9 @@ MAX_WAVEFRONT_LANES = 1 << 21
 class Tiling:
     """How a frame is traced in tiles of whole rows: ``rows`` per tile (rounded down to a
     multiple of 4, the strata's tile; None: tiles of equal height, as few as
-    ``MAX_WAVEFRONT_LANES`` allows, one where the frame fits) and ``before_tile``, called before each tile, which may
-    raise to abandon the frame (an interactive session's newer edit)."""
+    ``MAX_WAVEFRONT_LANES`` allows, one where the frame fits) and ``before_tile``, called
+    before each tile, which may raise to abandon the frame (an interactive session's newer
+    edit)."""
 
     rows: int | None = None
     before_tile: Callable[[], None] | None = None
