@@ -149,3 +149,14 @@ def test_sequence_selects_frames_and_orients_the_map_by_up(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace("yaw = 30", "rotation = [0, 0, 0]"))
     assert "not both" in expect_error(bad, "bad.toml", "envmap.up").message
+
+
+@pytest.mark.parametrize("key", ["shadowed_bounce", "virtual_hit_bounce"])
+def test_render_switches_read_as_booleans(tmp_path, key):
+    """The tracer's on/off settings take true or false (default true) and name the field
+    of any other value."""
+    assert getattr(mixray.load_scene(write_scene(tmp_path)).trace, key) is True
+    off = mixray.load_scene(write_scene(tmp_path, render={key: "false"}))
+    assert getattr(off.trace, key) is False
+    err = expect_error(write_scene(tmp_path, render={key: "1"}), "scene.toml", f"render.{key}")
+    assert "true or false" in err.message

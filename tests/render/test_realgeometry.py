@@ -176,15 +176,81 @@ def test_planes_stand_only_for_unseen_geometry(floor_scene_parts):
 
 def test_a_depth_map_too_coarse_for_any_triangle_leaves_hybrid_to_the_march(tmp_path):
     """write_scene's 16 x 12 plate 1 m away has 5 cm pixels, the edge rule's limit: every
-    edge is cut, there is no mesh to meet, and hybrid renders what screen renders."""
+    edge is cut, there is no mesh to meet, and hybrid renders what screen renders (both
+    with the plate's plane extended)."""
     import mixray
 
     from ..helpers import write_scene
 
-    screen = mixray.Renderer(mixray.load_scene(write_scene(tmp_path))).render(seed=0)
+    screen_path = write_scene(tmp_path, render={"real_geometry": '"screen"', "extend_planes": "true"})
+    screen = mixray.Renderer(mixray.load_scene(screen_path)).render(seed=0)
     hybrid_path = write_scene(tmp_path, render={"real_geometry": '"hybrid"', "extend_planes": "true"})
     renderer = mixray.Renderer(mixray.load_scene(hybrid_path))
     assert renderer.real_geometry.mesh_scene is None
     hybrid = renderer.render(seed=0)
     assert np.all(np.isfinite(hybrid.composite))
     assert np.abs(hybrid.composite - screen.composite).max() <= 1e-5 * screen.composite.max()
+
+
+def test_a_real_pixel_in_an_unseen_walls_shadow_is_not_darkened_by_a_ball_in_it():
+    """A real floor and a real wall 2 m ahead, seen 40 degrees from above, the wall rising
+    out of the top of the image; a sun ahead at 45 degrees elevation; a ball in the sun's
+    way of floor points whose sun rays meet the wall above the image. The march cannot see
+    that part of the wall (its steps leave the image), so it lets those rays through, and
+    nor does the depth mesh reach there: without planes the ball darkens those pixels'
+    sun (E_sun_rv < E_sun_r). But the ball takes nothing from a sun the wall already hides,
+    and hybrid + planes traces a real pixel's rays that a virtual surface blocks against
+    the wall's extended plane too: on every floor pixel whose four sun-texel corner rays
+    meet the ball and the wall above the image, E_sun_rv = E_sun_r, exactly."""
+    from mixray.render.camera import pixel_directions
+    from mixray.render.capture import Capture
+    from mixray.render.environment import latlong_to_direction
+
+    from .test_grazing import INTR as SUN_INTR
+    from .test_grazing import MAP_H, MAP_W, low_sun
+    from .test_grazing import H as SUN_H
+    from .test_grazing import W as SUN_W
+
+    z_wall = 2.0
+    pose = pitched_pose(40)
+    d_cam = pixel_directions(SUN_INTR, SUN_W, SUN_H)
+    d = d_cam @ pose[:3, :3].T
+    t = np.minimum(np.where(d[..., 1] > 0, FLOOR_Y / d[..., 1], np.inf), z_wall / d[..., 2])
+    depth = (t * d_cam[..., 2]).astype(np.float32)
+    color = np.full((SUN_H, SUN_W, 3), 0.4, np.float32)
+    capture = Capture(color=color, depth_m=depth, intrinsics=SUN_INTR, cam_to_world=pose, exposure=1.0)
+    env, _, (row, col), _ = low_sun(45.0, 0.0)
+    centre, radius = np.array([0.0, FLOOR_Y - 0.177, 1.577]), 0.06  # 25 cm along the sun ray from z = 1.4
+    ball = sphere(centre, radius, albedo=(0.5, 0.5, 0.5))
+
+    def frame(planes: bool):
+        geometry = GeometrySettings(mode="hybrid", extend_planes=planes)
+        renderer = Renderer(Scene(capture, env, [ball], TraceSettings(aa=4, secondary=4), geometry=geometry))
+        return renderer, renderer.render(seed=0, filtered=False).buffers
+
+    renderer, b = frame(planes=True)
+    walls = [p for p in renderer.real_geometry.planes if abs(p.normal[2]) > 0.99]
+    assert len(walls) == 1
+
+    points = t[..., None] * d  # the real surface at each pixel (camera at the origin)
+    floor = (b.M == 1) & (np.abs(points[..., 1] - FLOOR_Y) < 1e-4)
+    corners = [
+        np.array(latlong_to_direction(np.array((col + du) / MAP_W), np.array((row + dv) / MAP_H)), float)
+        for dv in (0, 1)
+        for du in (0, 1)
+    ]
+    through_ball, above_image = [], []
+    for corner in corners:
+        oc = points - centre
+        b_ = oc @ corner
+        disc = b_ * b_ - (np.sum(oc * oc, axis=-1) - radius**2)
+        through_ball.append((disc >= 0) & (-b_ + np.sqrt(np.maximum(disc, 0)) > 0))
+        wall_hit = points + ((z_wall - points[..., 2]) / corner[2])[..., None] * corner
+        wall_cam = wall_hit @ pose[:3, :3]  # world to camera (a rotation: camera at the origin)
+        _, v = SUN_INTR.project(wall_cam[..., 0], wall_cam[..., 1], wall_cam[..., 2])
+        above_image.append(v < -0.5)
+    shaded = np.logical_and.reduce(through_ball) & np.logical_and.reduce(above_image) & floor
+    assert shaded.sum() >= 10
+    _, unseen = frame(planes=False)
+    assert unseen.E_sun_rv[shaded].sum() < 0.5 * unseen.E_sun_r[shaded].sum()
+    np.testing.assert_array_equal(b.E_sun_rv[shaded], b.E_sun_r[shaded])

@@ -253,9 +253,8 @@ def test_virtual_to_real_bounce_is_the_form_factor_of_the_virtual_wall():
     the pixels in front of the wall (F > 0.02) is within 4 of its standard errors, which
     is below 5 % of the expected value (the check sees a 5 % error in the amount)."""
     intr = Intrinsics(40.0, 40.0, 23.5, 17.5)
-    capture = plane_capture(
-        [0, FLOOR_Y, 0], [0, -1, 0], intr, 48, 36, cam_to_world=pitched_pose(50), color=(0.1, 0.5, 0.1)
-    )
+    # A black floor sends the wall no bounce light of its own (tested apart, below).
+    capture = plane_capture([0, FLOOR_Y, 0], [0, -1, 0], intr, 48, 36, cam_to_world=pitched_pose(50), color=(0, 0, 0))
     foot = camera_point(capture, 24, 18)
     half, rho = (0.4, 0.25), np.array([0.9, 0.05, 0.05])
     centre = np.array([0.0, FLOOR_Y - half[1], foot[2] + 0.15])
@@ -363,6 +362,51 @@ def test_real_to_virtual_bounce_is_the_form_factor_of_the_wall_the_march_sees():
     tolerance = 4 * np.sqrt(variance.sum(axis=0)) + 0.005 * expected.sum(axis=0)
     assert np.all(tolerance < 0.05 * expected.sum(axis=0))
     assert np.all(np.abs(deviation) < tolerance), (deviation / expected.sum(axis=0), tolerance / expected.sum(axis=0))
+
+
+def test_a_virtual_hit_passes_on_the_light_the_real_floor_bounces_to_it():
+    """A ball floating 5 cm above a green real floor under a sky of radiance L above the
+    horizon only, hit from below at its lowest point p (normal straight down): no sky
+    reaches p, so the radiance it sends back (``shade_virtual_hit``, the shading of a
+    virtual indirect hit) is all bounce light, k_d L_floor F, F the form factor from p of
+    the floor the image shows (its footprint; L_floor = L_cam / exposure). A hit shaded by
+    its direct light alone sends 0.
+
+    Tolerance: one sample is k_d L_floor [the cosine-sampled ray meets the floor], Var =
+    (k_d L_floor)^2 F (1 - F); 4 standard errors of the mean of 4096 plus 1 % of the
+    expectation for the footprint's edge (pixel edges against the mesh's pixel centres)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from mixray.render.tracer.sampling import rng_stream
+    from mixray.render.tracer.secondary import HitLight, shade_virtual_hit
+
+    w, h = 48, 36
+    intr = Intrinsics(40.0, 40.0, (w - 1) / 2, (h - 1) / 2)
+    l_floor = np.array([0.1, 0.5, 0.1])
+    capture = plane_capture([0, FLOOR_Y, 0], [0, -1, 0], intr, w, h, cam_to_world=pitched_pose(50), color=l_floor)
+    foot = camera_point(capture, w / 2, h / 2)
+    gap, radius, k_d = 0.05, 0.1, np.array([0.8, 0.6, 0.4])
+    up = np.array([0.0, -1.0, 0.0])
+    ball = sphere(foot + (gap + radius) * up, radius, tuple(k_d))
+    r = Renderer(Scene(capture, half_sky(), [ball], TraceSettings(aa=4, secondary=4)))
+    n = 4096
+    start = foot + 0.02 * up  # between the floor and the ball
+    ray = mi.Ray3f(mi.Point3f(*(dr.full(mi.Float, float(c), n) for c in start)), mi.Vector3f(*map(float, up)))
+    rng = rng_stream(dr.arange(mi.UInt32, n), 7, 0x7E57)
+    light = HitLight(*r.trace_scene.env.draw(rng), mi.Point2f(rng.next_float32(), rng.next_float32()))
+    scene = r.trace_scene
+    radiance = np.array(shade_virtual_hit(ray, scene.real_world(), scene.virtual, light)).T
+    direct_only = np.array(shade_virtual_hit(ray, scene.real_world(), scene.virtual, replace(light, u_bounce=None)))
+    assert np.all(direct_only == 0)  # no sky reaches p
+
+    p = offset_origin(foot + gap * up, -up, np.array(gap - 0.02))
+    footprint = image_footprint(intr, capture.cam_to_world, w, h, [0, FLOOR_Y, 0], up)
+    form_factor = polygon_form_factor(p, -up, footprint)
+    assert form_factor > 0.9
+    expected = k_d * l_floor * form_factor
+    tolerance = 4 * k_d * l_floor * np.sqrt(form_factor * (1 - form_factor) / n) + 0.01 * expected
+    assert np.all(np.abs(radiance.mean(axis=0) - expected) < tolerance), (radiance.mean(axis=0), expected)
 
 
 def ball_over_floor(capture, radius: float, settings: TraceSettings) -> Scene:

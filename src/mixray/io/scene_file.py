@@ -74,6 +74,7 @@ SCHEMA = {
         "cull",
         "cull_tolerance",
         "shadowed_bounce",
+        "virtual_hit_bounce",
     },
 }
 
@@ -459,9 +460,11 @@ def load_scene(path: str | os.PathLike) -> Scene:
         secondary=r.number("secondary", 4, integer=True, minimum=1, maximum=MAX_SAMPLES),
         seed=r.number("seed", 0, integer=True, minimum=0, maximum=2**63 - 1),
         shadowed_bounce=r.table.get("shadowed_bounce", TraceSettings.shadowed_bounce),
+        virtual_hit_bounce=r.table.get("virtual_hit_bounce", TraceSettings.virtual_hit_bounce),
     )
-    if not isinstance(trace.shadowed_bounce, bool):
-        raise r.error("shadowed_bounce", f"expected true or false, got {trace.shadowed_bounce!r}")
+    for key in ("shadowed_bounce", "virtual_hit_bounce"):
+        if not isinstance(getattr(trace, key), bool):
+            raise r.error(key, f"expected true or false, got {getattr(trace, key)!r}")
     if trace.aa * trace.secondary > MAX_SAMPLES:
         raise r.error(
             "secondary", f"aa x secondary must be <= {MAX_SAMPLES} samples a pixel, got {trace.aa * trace.secondary}"

@@ -8,11 +8,12 @@ Modes (``[render] real_geometry``):
 * ``"mesh"``: the depth mesh (and the planes) alone;
 * ``"hybrid"``: the march's hit is accepted; where it misses (the ray left the image, went
   behind the camera, or passed behind the visible surfaces by more than their thickness),
-  the ray is traced against the depth mesh and the planes, where it leaves a virtual
-  surface (a virtual pixel's secondary rays, a virtual hit's shadow ray). A real pixel's
-  rays keep the march's answer: its composite is the ratio E_rv / E_r of two estimates that
-  share every ray, in which a real occluder the march misses largely cancels, while a
-  virtual surface's light is the estimate itself (the method error sits there).
+  the ray is traced against the depth mesh and the planes if it leaves a virtual surface
+  (a virtual pixel's secondary rays, a virtual hit's shadow and bounce rays) or meets one
+  (a real pixel's ray that a virtual object blocks: whether a real occluder comes first
+  decides E_rv - E_r there). A real pixel's other rays keep the march's answer: they count
+  alike in E_rv and E_r, whose ratio is the composite, so a real occluder the march misses
+  on them largely cancels.
 
 Planes (``[render] extend_planes``) stand only for real geometry the camera did not see: a
 plane hit counts where it projects outside the image, behind the camera, or behind the

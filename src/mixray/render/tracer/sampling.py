@@ -30,6 +30,9 @@ class TraceSettings:
     # A virtual surface's bounce light from a real pixel carries the objects' shadow on it:
     # the plate times that pixel's E_rv / E_r, from a second pass over the virtual pixels.
     shadowed_bounce: bool = True
+    # A virtual indirect hit is lit by its own bounce light from the real world too (one
+    # cosine-sampled ray), not by its direct light alone.
+    virtual_hit_bounce: bool = True
 
 
 def offset_origin(pos, n, dist):

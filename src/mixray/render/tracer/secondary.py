@@ -79,9 +79,29 @@ class SecondarySamples:
     lobe_prob: object  # per lane, or None in a scene without glossy materials
 
 
+@dataclass
+class HitLight:
+    """What shades a virtual indirect hit, per lane: a table sample (world direction,
+    radiance in env units, pdf per sr) for its shadow ray (line 28), and the two uniform
+    numbers of its own bounce ray (None: the hit's direct light alone)."""
+
+    d_env: object
+    l_env: object
+    pdf_env: object
+    u_bounce: object = None
+
+    def arrays(self) -> tuple:
+        return tuple(x for x in (self.d_env, self.l_env, self.pdf_env, self.u_bounce) if x is not None)
+
+    def gather(self, lanes) -> HitLight:
+        """The lanes ``lanes`` (mi.UInt32) of every field."""
+        fields = (self.d_env, self.l_env, self.pdf_env, self.u_bounce)
+        return HitLight(*(None if x is None else dr.gather(type(x), x, lanes) for x in fields))
+
+
 def draw_secondary(prim: PrimaryHits, realmap, env, settings, glossy_scene: bool):
-    """The secondary samples of every primary one (lines 15-16 and 27), and the table
-    sample that shades a virtual indirect hit (line 28)."""
+    """The secondary samples of every primary one (lines 15-16 and 27), and what shades a
+    virtual indirect hit (``HitLight``: line 28's table sample, and the hit's bounce ray)."""
     n_primary = dr.width(prim.dist)
     n_lanes = n_primary * settings.secondary
     lane = dr.arange(mi.UInt32, n_lanes)
@@ -103,20 +123,21 @@ def draw_secondary(prim: PrimaryHits, realmap, env, settings, glossy_scene: bool
     d_env, l_env, pdf_env = env.draw(rng, u_env)  # get_importance_sample, L_env
     lobe_prob = dr.select(hit.glossy, settings.lobe_probability, 0.0) if glossy_scene else None
     wi, pdf_i, cos_i = sample_brdf(hit.wo, hit.n, hit.exponent, lobe_prob, u1, u2, rng)  # sample_BRDF
-    env_secondary = env.draw(rng)
+    u_bounce = mi.Point2f(rng.next_float32(), rng.next_float32()) if settings.virtual_hit_bounce else None
+    hit_light = HitLight(*env.draw(rng), u_bounce)
     # Materialise the sampled directions and radiance, which every kernel below reads, so that
     # none recomputes them; the primary hit's fields are gathered where they are read (a
     # primary sample's secondaries are adjacent lanes: cheaper than writing them out).
-    dr.eval(d_env, l_env, pdf_env, wi, pdf_i, cos_i, env_secondary)
+    dr.eval(d_env, l_env, pdf_env, wi, pdf_i, cos_i, *hit_light.arrays())
     samples = SecondarySamples(hit, origin, d_env, l_env, pdf_env, dr.dot(hit.n, d_env), wi, pdf_i, cos_i, lobe_prob)
-    return samples, env_secondary
+    return samples, hit_light
 
 
 def trace_secondary(prim: PrimaryHits, scene, settings) -> LaneEstimates:
     """Lines 13-41 for every secondary sample of ``scene`` (``tracer.TraceScene``)."""
     realmap, virtual, real = scene.realmap, scene.virtual, scene.real_world()
     glossy_scene = virtual.any_glossy
-    s, env_secondary = draw_secondary(prim, realmap, scene.env, settings, glossy_scene)
+    s, hit_light = draw_secondary(prim, realmap, scene.env, settings, glossy_scene)
     is_real = s.hit.is_real
     zero = mi.Color3f(0.0)
 
@@ -124,7 +145,7 @@ def trace_secondary(prim: PrimaryHits, scene, settings) -> LaneEstimates:
     lit = s.cos_env > 0
     shadow_ray = mi.Ray3f(s.origin, s.d_env)
     hit_dist_v = virtual.hit_distance(shadow_ray, lit)  # trace_optix_sray
-    hit_r, hit_dist_r = real.occlusion(s.origin, s.d_env, lit, ~is_real)  # trace_ss_sray
+    hit_r, hit_dist_r = real.occlusion(s.origin, s.d_env, lit, ~is_real | dr.isfinite(hit_dist_v))  # trace_ss_sray
     e_sample = s.l_env * (dr.maximum(s.cos_env, 0.0) / s.pdf_env)
     unoccluded_r = lit & ~hit_r
     unoccluded_rv = unoccluded_r & ~dr.isfinite(hit_dist_v)
@@ -147,8 +168,8 @@ def trace_secondary(prim: PrimaryHits, scene, settings) -> LaneEstimates:
     # --- Indirect illumination (lines 26-40)
     valid = (s.cos_i > 0) & (s.pdf_i > 0)
     ray_ind = mi.Ray3f(s.origin, s.wi)
-    hit_dist_v, l_ind_v = trace_virtual_iray(ray_ind, valid, real, virtual, env_secondary)
-    hit_r, hit_dist_r, l_ind_r = real.trace(s.origin, s.wi, valid, ~is_real)  # trace_ss_iray
+    hit_dist_v, l_ind_v = trace_virtual_iray(ray_ind, valid, real, virtual, hit_light)
+    hit_r, hit_dist_r, l_ind_r = real.trace(s.origin, s.wi, valid, ~is_real | dr.isfinite(hit_dist_v))  # trace_ss_iray
     nearest_virtual = dr.isfinite(hit_dist_v) & (hit_dist_v < hit_dist_r)
     # Nearer hit wins; only-virtual / only-real hits and misses are the cases line 37 omits.
     l_ind_rv = dr.select(nearest_virtual, l_ind_v, dr.select(hit_r, l_ind_r, zero))
@@ -203,7 +224,7 @@ def occluder_slope(cos_theta, hit_dist, active):
     return dr.select(active & dr.isfinite(hit_dist), cos_theta * cos_theta / dr.maximum(hit_dist, 1e-3), 0.0)
 
 
-def trace_virtual_iray(ray, active, real, virtual, env_sample):
+def trace_virtual_iray(ray, active, real, virtual, light: HitLight):
     """trace_optix_iray: the virtual indirect hit's distance (+inf if none) and outgoing
     radiance (env units). Few indirect rays hit a virtual object, so their shading runs as
     a compacted wavefront over the hit lanes alone, then is scattered back."""
@@ -212,24 +233,32 @@ def trace_virtual_iray(ray, active, real, virtual, env_sample):
     radiance = dr.zeros(mi.Color3f, dr.width(hit_dist))
     if dr.width(lanes) > 0:
         sub_ray = dr.gather(mi.Ray3f, ray, lanes)
-        sub_env = tuple(dr.gather(type(x), x, lanes) for x in env_sample)
-        dr.scatter(radiance, shade_virtual_hit(sub_ray, real, virtual, sub_env), lanes)
+        dr.scatter(radiance, shade_virtual_hit(sub_ray, real, virtual, light.gather(lanes)), lanes)
     return hit_dist, radiance
 
 
-def shade_virtual_hit(ray, real, virtual, env_sample):
-    """Radiance leaving the virtual hit of ``ray`` towards its origin: diffuse k_d / pi times
-    one secondary shadow ray to ``env_sample`` = (direction, L_env, pdf), a table sample,
-    tested against virtual and real (``realgeometry.RealWorld``) occluders."""
+def shade_virtual_hit(ray, real, virtual, light: HitLight):
+    """Radiance leaving the virtual hit of ``ray`` towards its origin (env units), diffuse:
+    k_d / pi times one shadow ray to the table sample of ``light``, tested against virtual
+    and real (``realgeometry.RealWorld``) occluders, plus, where ``light`` has its numbers,
+    the hit's own bounce light from the real world by one cosine-sampled ray (k_d / pi
+    L cos / pdf = k_d L: a real hit's radiance, nothing where a virtual surface is nearer or
+    the ray escapes, the environment being counted by the shadow ray)."""
     si = virtual.intersect(ray, mi.Bool(True))
     hit = si.is_valid()
     n = face_against(si.sh_frame.n, ray.d)
     k_d, _, _, _ = virtual.material(si, hit)
-    d_env, l_env, pdf_env = env_sample
+    d_env, l_env, pdf_env = light.d_env, light.l_env, light.pdf_env
     cos_env = dr.dot(n, d_env)
     lit = hit & (cos_env > 0)
     origin = offset_origin(si.p, n, si.t)
     blocked_v = dr.isfinite(virtual.hit_distance(mi.Ray3f(origin, d_env), lit))
     blocked_r, _ = real.occlusion(origin, d_env, lit & ~blocked_v)
     visible = lit & ~blocked_v & ~blocked_r
-    return dr.select(visible, k_d * l_env * (cos_env / (np.pi * pdf_env)), mi.Color3f(0.0))
+    direct = dr.select(visible, k_d * l_env * (cos_env / (np.pi * pdf_env)), mi.Color3f(0.0))
+    if light.u_bounce is None:
+        return direct
+    d_bounce = mi.Frame3f(n).to_world(mi.warp.square_to_cosine_hemisphere(light.u_bounce))
+    t_v = virtual.hit_distance(mi.Ray3f(origin, d_bounce), hit)
+    hit_r, t_r, l_real = real.trace(origin, d_bounce, hit)
+    return direct + dr.select(hit_r & (t_r < t_v), k_d * l_real, mi.Color3f(0.0))
