@@ -47,7 +47,7 @@ class GeometrySettings:
     max_planes: int = 4
     plane_distance_m: float = 0.015  # RANSAC inlier distance
     plane_min_fraction: float = 0.08  # a plane holds at least this share of the pixels
-    plane_growth: float = 4.0  # a plane's visible rectangle, grown by this factor about its centre
+    plane_growth: float = 3.0  # a plane's visible rectangle, grown by this factor about its centre
     min_distance_m: float = 0.03  # mesh hits nearer than this along the ray are the ray's own surface
 
 
