@@ -59,6 +59,10 @@ def frame_s_median(session: Session, repeats: int = 3) -> float:
     return statistics.median(times)
 
 
+EDITS = 8  # isolated edits timed to their full frame, enough that one slow frame does not move the median
+EDIT_PAUSE_S = 0.3  # quiet after each, so that none queues behind the one before
+
+
 def bench_edits(scene_path: str, steps: int = 40, interval_s: float = 0.1, memory_s: float = 60.0) -> dict:
     """Latencies of a scripted drag on ``scene_path`` and memory over ``memory_s`` of such drags."""
     session = Session(scene_path, ViewSettings(max_frames=1))
@@ -71,12 +75,12 @@ def bench_edits(scene_path: str, steps: int = 40, interval_s: float = 0.1, memor
     scripted_drag(session, steps, interval_s)
     preview = latency_stats(session.scheduler.latencies_s)
     full_times = []
-    for _ in range(3):  # one edit, then quiet: edit received -> its first full frame
+    for x, y in drag_path(EDITS):  # one edit, then quiet: edit received -> its first full frame
         t0 = time.monotonic()
-        x, y = drag_path(7)[_]
         session.place(0, x, y)
         session.wait_for(session.edit_id, "full")
         full_times.append(time.monotonic() - t0)
+        time.sleep(EDIT_PAUSE_S)
     frame_s = frame_s_median(session)
     rss0, t_end, runs = rss_bytes(), time.monotonic() + memory_s, 0
     while time.monotonic() < t_end:
