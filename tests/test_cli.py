@@ -141,3 +141,17 @@ def test_render_writes_every_output(tmp_path):
     assert np.allclose(rebuilt, np.stack([comp[c] for c in "RGB"], -1), rtol=1e-5, atol=1e-6)
     alpha = layers["virtual.A"]
     assert (np.isclose(alpha, 1 - buffers["real_fraction"]) | np.isclose(alpha, 1 - buffers["M"])).all()
+
+
+def test_bench_times_the_default_real_geometry_first():
+    """`mixray bench`'s default modes are the bench's own, the default mode first (the JSON's
+    top level is the first mode's, which the README reports as the default's)."""
+    import inspect
+
+    from mixray.cli import bench
+    from mixray.eval.bench import DEFAULT_MODES
+    from mixray.render.realgeometry import GeometrySettings, mode_label
+
+    assert DEFAULT_MODES[0] == mode_label(GeometrySettings())
+    option = inspect.signature(bench).parameters["modes"].default
+    assert option.default == ",".join(DEFAULT_MODES)

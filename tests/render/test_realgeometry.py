@@ -124,14 +124,16 @@ def test_extended_floor_occludes_a_sphere_as_its_rectangle_says():
 
 def test_default_mode_is_hybrid_without_planes(floor_scene_parts):
     """The default ("hybrid", no planes) builds the depth mesh and no planes; "screen" traces
-    the march alone and builds no real shapes. A real pixel's rays keep the march's answer
-    in hybrid (only rays from virtual surfaces meet the mesh): the real buffers of the two
-    modes are the same, seed for seed."""
+    the march alone and builds no real shapes. With no virtual object in their way, a real
+    pixel's rays keep the march's answer in hybrid: the real buffers of the two modes are
+    the same, seed for seed."""
     capture, _ = floor_scene_parts
     renderer = Renderer(Scene(capture, constant_environment(), [], TraceSettings()))
     assert renderer.real_world.mode == "hybrid"
     assert renderer.real_geometry.mesh_scene is not None and renderer.real_geometry.planes == []
-    screen = Scene(capture, constant_environment(), [], TraceSettings(), geometry=GeometrySettings("screen"))
+    screen = Scene(
+        capture, constant_environment(), [], TraceSettings(), geometry=GeometrySettings("screen", extend_planes=False)
+    )
     march = Renderer(screen)
     assert march.real_geometry is None and march.real_world.mode == "screen"
     hybrid_buffers, screen_buffers = (r.render(seed=2, filtered=False).buffers for r in (renderer, march))

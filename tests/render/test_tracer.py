@@ -316,7 +316,7 @@ def test_real_to_virtual_bounce_is_the_form_factor_of_the_wall_the_march_sees():
     x0, z0, half_y = 0.3, 0.6, 0.2
     fin = rectangle([x0, 0.0, (z0 + depth) / 2], ((depth - z0) / 2, half_y), rotate=(0, -90, 0))  # plane x = x0
     aa, secondary = 4, 64
-    march_only = GeometrySettings("screen")  # the paper's march, which this test integrates
+    march_only = GeometrySettings("screen", extend_planes=False)  # the paper's march, which this test integrates
     # The plate's radiance at the hits (the fin's shadow on the wall is test_bounce's).
     settings = TraceSettings(aa=aa, secondary=secondary, shadowed_bounce=False)
     r = Renderer(Scene(capture, constant_environment(), [fin], settings, geometry=march_only))
@@ -478,7 +478,9 @@ def test_phong_sphere_under_a_white_furnace_has_its_analytic_radiance():
         {"type": "sphere", "center": [0, 0, 3.0], "radius": 1.0},
         Material(type="phong", albedo=(k_d,) * 3, exponent=exponent, specular=(k_s,) * 3),
     )
-    march_only = GeometrySettings("screen")  # the wall stays out of reach (the depth mesh would not)
+    march_only = GeometrySettings(
+        "screen", extend_planes=False
+    )  # the wall stays out of reach (the depth mesh would not)
     scene = Scene(capture, constant_environment((radiance,) * 3), [ball], TraceSettings(aa=4, secondary=128))
     r = Renderer(replace(scene, geometry=march_only))
     frame = r.render(seed=4, filtered=False)

@@ -69,7 +69,7 @@ def test_a_ray_to_fused_geometry_off_the_frame_takes_the_fused_colour():
     realmap = RealWorldMap(frames[1], None, surface)
     exposure = 2.0
     cam_radiance = realmap.radiance_env_units(exposure)
-    geometry = RealGeometry(realmap, cam_radiance, GeometrySettings(mode="mesh"), exposure)
+    geometry = RealGeometry(realmap, cam_radiance, GeometrySettings(mode="mesh", extend_planes=False), exposure)
     assert geometry.fused is not None
     # Rays from a point in front of the wall towards wall points left of the frame's view
     # (x < -0.8 m: the view covers |x| < 0.8 m at 1.5 m) and towards its centre.
