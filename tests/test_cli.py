@@ -153,5 +153,6 @@ def test_bench_times_the_default_real_geometry_first():
     from mixray.render.realgeometry import GeometrySettings, mode_label
 
     assert DEFAULT_MODES[0] == mode_label(GeometrySettings())
+    assert len(set(DEFAULT_MODES)) == len(DEFAULT_MODES) == 3
     option = inspect.signature(bench).parameters["modes"].default
     assert option.default == ",".join(DEFAULT_MODES)

@@ -196,7 +196,7 @@ def bench(
         "(synchronised: a profiled frame is slower than an unprofiled one).",
     ),
     modes: str = typer.Option(
-        "hybrid,screen,hybrid+planes",
+        "hybrid+planes,screen,hybrid",
         help="Real-geometry modes to time (the first is the JSON's top level): screen, mesh, hybrid, each optionally "
         "+planes.",
     ),

@@ -4,6 +4,7 @@ their sizes and the pose enter as kernel parameters, not literals (``dr.opaque``
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 
 import drjit as dr
@@ -60,3 +61,33 @@ def test_new_pose_and_moved_object_compile_no_kernel():
     misses = [k for k in kernels if not k.get("cache_hit", True)]
     assert not misses, f"{len(misses)} of {len(kernels)} kernels compiled anew"
     assert np.isfinite(renderer.render(seed=3).composite).all()
+
+
+def test_arrays_from_numpy_compile_one_kernel_whatever_their_alignment():
+    """Two float arrays that start 4 and 64 bytes past a 64-byte boundary, read as vectors
+    by the same expression: mapped straight from NumPy they compile two kernels (Dr.Jit
+    compiles for the address's alignment; were that to change, ``device_copy`` would be
+    needless), copied by ``device_copy`` the second reuses the first's."""
+    import mitsuba as mi
+
+    from mixray.render.device import ALIGNMENT_BYTES, device_copy
+
+    n = 4096
+    buffer = np.empty(n * 4 + 3 * ALIGNMENT_BYTES, np.uint8)
+    start = -buffer.ctypes.data % ALIGNMENT_BYTES
+
+    def at(offset):  # n floats ``offset`` bytes past a 64-byte boundary
+        return buffer[start + offset : start + offset + n * 4].view(np.float32)
+
+    def second_launch(make, scale):  # the kernel of one expression over the second array
+        kernels = []
+        for offset in (4, 64):
+            x = make(at(offset))
+            kernels += launched_kernels(lambda x=x: dr.eval(x * scale + 0.5772))
+        assert len(kernels) == 2
+        return kernels[1]
+
+    # Constants no kernel of this process or of Dr.Jit's disk cache has held yet.
+    fresh = 1.0 + (time.time_ns() % 10**9) * 1e-9
+    assert not second_launch(mi.Float, fresh).get("cache_hit", True)  # the premise
+    assert second_launch(lambda a: device_copy(a, mi.Float), fresh + 1.0).get("cache_hit", False)

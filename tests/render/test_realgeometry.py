@@ -122,15 +122,15 @@ def test_extended_floor_occludes_a_sphere_as_its_rectangle_says():
     assert screen_e[mask].mean() / expected.mean() > 1 + 2 * tolerance
 
 
-def test_default_mode_is_hybrid_without_planes(floor_scene_parts):
-    """The default ("hybrid", no planes) builds the depth mesh and no planes; "screen" traces
-    the march alone and builds no real shapes. With no virtual object in their way, a real
-    pixel's rays keep the march's answer in hybrid: the real buffers of the two modes are
-    the same, seed for seed."""
+def test_default_mode_is_hybrid_with_planes(floor_scene_parts):
+    """The default ("hybrid" with planes) builds the depth mesh and the floor's plane;
+    "screen" traces the march alone and builds no real shapes. With no virtual object in
+    their way, a real pixel's rays keep the march's answer in hybrid: the real buffers of
+    the two modes are the same, seed for seed."""
     capture, _ = floor_scene_parts
     renderer = Renderer(Scene(capture, constant_environment(), [], TraceSettings()))
     assert renderer.real_world.mode == "hybrid"
-    assert renderer.real_geometry.mesh_scene is not None and renderer.real_geometry.planes == []
+    assert renderer.real_geometry.mesh_scene is not None and len(renderer.real_geometry.planes) == 1
     screen = Scene(
         capture, constant_environment(), [], TraceSettings(), geometry=GeometrySettings("screen", extend_planes=False)
     )

@@ -38,9 +38,9 @@ from .bench_process import command_timings
 from .bench_scaling import peak_memory_1080p, scaling
 from .peers import oidn, peer_scene, render_with_aovs
 
-# The real-geometry modes the bench compares by default: the default mode first, the
-# paper's screen-space march alone, and hybrid with the extended planes.
-DEFAULT_MODES = (mode_label(GeometrySettings()), "screen", "hybrid+planes")
+# The real-geometry modes the bench compares by default: the default mode (hybrid with the
+# extended planes) first, the paper's screen-space march alone, and hybrid without planes.
+DEFAULT_MODES = (mode_label(GeometrySettings()), "screen", "hybrid")
 EDIT_STEP_M = 0.01  # an edit moves the first object this far along world x and back
 PEER_SPP = 16
 

@@ -32,6 +32,7 @@ import mitsuba as mi
 import numpy as np
 
 from .camera import backproject, transform_point
+from .device import device_copy
 
 REAL_GEOMETRY_MODES = ("screen", "mesh", "hybrid")
 
@@ -41,7 +42,7 @@ class GeometrySettings:
     """Real geometry beyond the screen (``[render] real_geometry``, ``extend_planes``)."""
 
     mode: str = "hybrid"
-    extend_planes: bool = False
+    extend_planes: bool = True
     max_edge_ratio: float = 0.05  # a triangle edge longer than this x its depth per pixel crosses a depth edge: cut
     mesh_stride_px: int = 2  # the depth mesh's vertices every this many pixels
     max_planes: int = 4
@@ -187,6 +188,39 @@ def dominant_planes(
     return planes
 
 
+# A plane's row in the plane table: unit normal n and offset (p . n + offset = 0), rectangle
+# centre, axes over half extents (a point's coordinates along them lie in [-1, 1] on the
+# rectangle) and mean radiance; a row of zeros (n = 0) is met by no ray.
+PLANE_COLUMNS = {"normal": 0, "offset": 3, "centre": 4, "axis_u": 7, "axis_v": 10, "radiance": 13}
+PLANE_ROW = 16
+
+
+def plane_table(planes: list[Plane], rows: int):
+    """The planes as one device array of ``rows`` rows, zero rows after the last plane, so
+    that every frame traces the same kernels whatever its number of planes."""
+    table = np.zeros((rows, PLANE_ROW), np.float32)
+    for k, pl in enumerate(planes):
+        table[k, 0:3], table[k, 3], table[k, 4:7] = pl.normal, -pl.normal @ pl.centre, pl.centre
+        table[k, 7:10], table[k, 10:13] = pl.axes[0] / pl.half_extent[0], pl.axes[1] / pl.half_extent[1]
+        table[k, 13:16] = pl.radiance
+    return device_copy(table.ravel(), mi.Float)
+
+
+@dataclass
+class PlaneRow:
+    """Row ``k`` of a plane table, read a quantity at a time."""
+
+    table: object
+    k: int
+
+    def get(self, kind, name: str):
+        """Quantity ``name`` (PLANE_COLUMNS) as ``kind``: mi.Float, or a 3-vector type."""
+        first = self.k * PLANE_ROW + PLANE_COLUMNS[name]
+        if kind is mi.Float:
+            return dr.gather(mi.Float, self.table, first)
+        return kind(*(dr.gather(mi.Float, self.table, first + c) for c in range(3)))
+
+
 class RealGeometry:
     """The real world as Mitsuba shapes, the depth mesh and the extended planes (each their
     own Mitsuba scene), and how a ray that meets them is answered (distance, radiance)."""
@@ -224,26 +258,7 @@ class RealGeometry:
             self.planes = dominant_planes(
                 p, radiance[::step, ::step].reshape(-1, 3), realmap.cam_to_world[:3, 3], settings
             )
-        # Per plane, as device arrays (a new frame's planes compile no new kernel unless their
-        # number changes): unit normal n and offset (p . n + offset = 0), rectangle centre,
-        # axes over half extents (a point's coordinates along them lie in [-1, 1] on the
-        # rectangle) and mean radiance.
-        self._plane_arrays = None
-        if self.planes:
-
-            def device(rows):
-                rows = np.asarray(rows, np.float32)
-                return [mi.Float(rows[:, c]) for c in range(rows.shape[1])]
-
-            normal = device([pl.normal for pl in self.planes])
-            self._plane_arrays = dict(
-                normal=mi.Vector3f(*normal),
-                offset=device([[-pl.normal @ pl.centre] for pl in self.planes])[0],
-                centre=mi.Point3f(*device([pl.centre for pl in self.planes])),
-                axis_u=mi.Vector3f(*device([pl.axes[0] / pl.half_extent[0] for pl in self.planes])),
-                axis_v=mi.Vector3f(*device([pl.axes[1] / pl.half_extent[1] for pl in self.planes])),
-                radiance=mi.Color3f(*device([pl.radiance for pl in self.planes])),
-            )
+        self._plane_table = plane_table(self.planes, settings.max_planes) if settings.extend_planes else None
 
     def trace(self, origin, direction, active):
         """(hit, distance in metres or +inf, radiance towards the origin in env units) of
@@ -262,7 +277,7 @@ class RealGeometry:
             if self.fused is not None:  # the frame's pixel where it sees the hit, else the fused colour
                 fused = self.fused.eval_attribute_3("vertex_color", si, hit & ~seen)
                 radiance = dr.select(seen, radiance, mi.Color3f(fused))
-        if self.planes:
+        if self._plane_table is not None:
             p_hit, p_t, p_radiance = self._trace_planes(origin, direction, active & ~hit)
             hit, t, radiance = hit | p_hit, dr.select(hit, t, p_t), dr.select(hit, radiance, p_radiance)
         return hit, t, dr.select(hit, radiance, 0.0)
@@ -284,22 +299,22 @@ class RealGeometry:
         points). Each rectangle is intersected analytically, one after the other (a few
         quads: cheaper than a ray-tracing call per plane)."""
         hit, t, radiance = mi.Bool(False), mi.Float(dr.inf), mi.Color3f(0.0)
-        planes = self._plane_arrays
-        for k in range(len(self.planes)):
-            n = dr.gather(mi.Vector3f, planes["normal"], k)
-            height = dr.dot(n, origin) + dr.gather(mi.Float, planes["offset"], k)
+        for k in range(self.settings.max_planes):
+            row = PlaneRow(self._plane_table, k)
+            n = row.get(mi.Vector3f, "normal")
+            height = dr.dot(n, origin) + row.get(mi.Float, "offset")
             cos_dn = dr.dot(n, direction)
             t_k = -height / dr.select(cos_dn != 0, cos_dn, 1.0)
             p = origin + t_k * direction
-            rel = p - dr.gather(mi.Point3f, planes["centre"], k)
-            u = dr.dot(rel, dr.gather(mi.Vector3f, planes["axis_u"], k))
-            v = dr.dot(rel, dr.gather(mi.Vector3f, planes["axis_v"], k))
+            rel = p - row.get(mi.Point3f, "centre")
+            u = dr.dot(rel, row.get(mi.Vector3f, "axis_u"))
+            v = dr.dot(rel, row.get(mi.Vector3f, "axis_v"))
             own = dr.abs(height) < 2.0 * self.settings.plane_distance_m
             found = active & ~own & (cos_dn != 0) & (t_k > 0) & (t_k < t) & (dr.abs(u) <= 1) & (dr.abs(v) <= 1)
             _, _, seen = self._pixel(p, found)
             accept = found & ~seen
             t = dr.select(accept, t_k, t)
-            radiance = dr.select(accept, dr.gather(mi.Color3f, planes["radiance"], k), radiance)
+            radiance = dr.select(accept, row.get(mi.Color3f, "radiance"), radiance)
             hit |= accept
         return hit, t, radiance
 

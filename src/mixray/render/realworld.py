@@ -26,6 +26,7 @@ import numpy as np
 
 from .camera import backproject, face_against, rotate, transform_point
 from .capture import Capture
+from .device import device_copy, device_vectors
 
 BILATERAL_RADIUS_PX = 3
 BILATERAL_SIGMA_PX = 2.0
@@ -208,26 +209,22 @@ class RealWorldMap:
         self.depth_filled_m = surface.depth_m.astype(np.float32)
         self.fused_mesh = surface.mesh
         self.normal_cam = surface.normal_cam.astype(np.float32)
-        self.z = mi.Float(self.depth_filled_m.ravel())
+        self.z = device_copy(self.depth_filled_m.ravel(), mi.Float)
         gradients = depth_gradients(self.depth_filled_m)
         z_far = (self.depth_filled_m + pixel_depth_slack(self.depth_filled_m, gradients)).astype(np.float32)
         gradient = np.minimum(np.stack(gradients, -1), MAX_PIXEL_SLACK_M).astype(np.float32)
-        self.z_far = mi.Float(z_far.ravel())
-        self.march_texels = mi.UInt64(pack_march_texels(z_far, gradient))
+        self.z_far = device_copy(z_far.ravel(), mi.Float)
+        self.march_texels = device_copy(pack_march_texels(z_far, gradient), mi.UInt64)
         n = self.normal_cam.reshape(-1, 3)
-        self.normal_world = rotate(
-            self.cam_to_world, mi.Vector3f(mi.Float(n[:, 0]), mi.Float(n[:, 1]), mi.Float(n[:, 2]))
-        )
+        self.normal_world = rotate(self.cam_to_world, device_vectors(n))
         p = backproject(self.depth_filled_m, self.intr).reshape(-1, 3)
-        self.position_world = transform_point(
-            self.cam_to_world, mi.Point3f(mi.Float(p[:, 0]), mi.Float(p[:, 1]), mi.Float(p[:, 2]))
-        )
+        self.position_world = transform_point(self.cam_to_world, device_vectors(p, mi.Point3f))
         dr.eval(self.z, self.z_far, self.march_texels, self.normal_world, self.position_world)
 
     def radiance_env_units(self, exposure: float):
         """L_cam / exposure per pixel: real (diffuse) surface radiance in environment units."""
         c = self.capture.color.reshape(-1, 3) / np.float32(exposure)
-        return mi.Color3f(mi.Float(c[:, 0]), mi.Float(c[:, 1]), mi.Float(c[:, 2]))
+        return device_vectors(c, mi.Color3f)
 
     @property
     def shape_hw(self) -> tuple[int, int]:

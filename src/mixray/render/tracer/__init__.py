@@ -17,6 +17,7 @@ import numpy as np
 
 from ...timing import section
 from ..buffers import Buffers, accumulate, scatter_to_frame
+from ..device import device_copy
 from ..realgeometry import RealWorld
 from .primary import FOOTPRINT_SAMPLES, PrimaryHits, expected_lobe_radiance, footprint_samples, trace_primary
 from .sampling import TraceSettings
@@ -94,18 +95,6 @@ def trace(
         lanes = device_copy(chunk)
         frame = scatter_to_frame(trace_pixels(scene, settings, lanes, chunk, profile), lanes, n_pixels, frame)
     return frame
-
-
-def device_copy(values: np.ndarray, dtype=None):
-    """A copy of the 1-D NumPy ``values`` in Dr.Jit's own memory (``dtype``, default
-    mi.UInt32). An array made from NumPy maps its memory, and a kernel that reads it as
-    vectors is compiled for the address's alignment, which differs from one NumPy array to
-    the next; a gather is not."""
-    dtype = dtype or mi.UInt32
-    host = dtype(np.ascontiguousarray(values))
-    owned = dr.gather(dtype, host, dr.arange(mi.UInt32, len(values)))
-    dr.eval(owned)
-    return owned
 
 
 def trace_pixels(scene: TraceScene, settings: TraceSettings, ids, ids_numpy: np.ndarray, profile=None) -> Buffers:

@@ -20,8 +20,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..device import device_vectors
 from ..realgeometry import RealWorld
-from . import device_copy
 
 BOUNCE_BUFFERS = ("E_ind_v", "L_glossy", "L_glossy_scene")  # the virtual surfaces' light from real hits
 MAX_RATIO = 2.0  # a 16-spp ratio is clipped to [0, this]: an object can at most double a surface's light
@@ -31,7 +31,7 @@ def shadowed_scene(scene, ratio: np.ndarray):
     """``scene`` (``tracer.TraceScene``) whose real pixels' radiance is multiplied by
     ``ratio`` (H x W x 3, E_rv / E_r per pixel and channel, clipped to [0, MAX_RATIO])."""
     r = np.clip(ratio, 0.0, MAX_RATIO).astype(np.float32).reshape(-1, 3)
-    factor = mi.Color3f(*(device_copy(r[:, c], mi.Float) for c in range(3)))
+    factor = device_vectors(r, mi.Color3f)
     radiance = scene.cam_radiance * factor
     dr.eval(radiance)
     real = scene.real_world()

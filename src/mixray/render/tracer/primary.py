@@ -10,6 +10,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..camera import camera_rays, face_against
+from ..device import device_copy
 from .sampling import SEED_FOOTPRINT, SEED_PRIMARY, TraceSettings, rng_stream, subpixel_positions
 
 FOOTPRINT_SAMPLES = 16  # more camera rays per pixel over the virtual objects' screen footprint
@@ -114,10 +115,10 @@ def footprint_samples(realmap, virtual, settings: TraceSettings, pixels: np.ndar
     out = FootprintSums(**{k: dr.zeros(t, len(pixels)) for k, t in types})
     if virtual.empty or not footprint.any():
         return out
-    slots = mi.UInt32(np.flatnonzero(footprint).astype(np.uint32))  # lanes of ``out``
+    slots = device_copy(np.flatnonzero(footprint).astype(np.uint32))  # lanes of ``out``
     n_lanes = dr.width(slots) * FOOTPRINT_SAMPLES
     lane = dr.arange(mi.UInt32, n_lanes)
-    pixel = dr.gather(mi.UInt32, mi.UInt32(pixels[footprint].astype(np.uint32)), lane // FOOTPRINT_SAMPLES)
+    pixel = dr.gather(mi.UInt32, device_copy(pixels[footprint].astype(np.uint32)), lane // FOOTPRINT_SAMPLES)
     sub = lane % FOOTPRINT_SAMPLES
     rng = rng_stream(pixel * FOOTPRINT_SAMPLES + sub, settings.seed, SEED_FOOTPRINT)
     px, py = subpixel_positions(pixel, sub, FOOTPRINT_SAMPLES, realmap.width, rng)
