@@ -13,7 +13,7 @@ from mixray.eval.synthetic import plane_capture
 from mixray.io.scene_file import Scene
 from mixray.render.camera import Intrinsics
 from mixray.render.environment import constant_environment
-from mixray.render.realgeometry import GeometrySettings, depth_mesh_arrays
+from mixray.render.realgeometry import GeometrySettings, depth_mesh_arrays, ransac_plane
 from mixray.render.tracer import TraceSettings
 
 from ..helpers import FLOOR_Y, pitched_pose, sphere
@@ -54,6 +54,31 @@ def test_a_coarser_depth_mesh_keeps_the_frame_and_the_cut():
     for stride, (n_rows, n_cols) in ((1, (H, W)), (2, (rows, cols))):
         _, faces = depth_mesh_arrays(steep, INTR, np.eye(4), max_edge_ratio=0.05, stride=stride)
         assert len(faces) == 2 * (n_rows - 1) * (n_cols - 1), stride
+
+
+def test_ransac_finds_a_noisy_plane_among_outliers():
+    """2000 points on a tilted 1 m^2 plane with 3 mm of normal noise (5 sigma inside the 1.5 cm
+    inlier distance: all of them are inliers but ~1e-3 by chance) among 1000 points uniform
+    in a 1 m cube around it (the 3 cm band holds 3 % of them: 30, Poisson sd 5.5): the fit's
+    normal within 0.5 degree (the refit's error is ~0.003 / sqrt(2000) rad), every plane point
+    found, at most 60 of the others; the same seed gives the same plane."""
+    rng = np.random.default_rng(7)
+    true_n = np.array([0.3, -0.9, 0.2]) / np.linalg.norm([0.3, -0.9, 0.2])
+    u = np.cross(true_n, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(true_n, u)
+    centre = np.array([0.1, 0.2, 1.5])
+    st = rng.uniform(-0.5, 0.5, (2000, 2))
+    on_plane = centre + st[:, :1] * u + st[:, 1:] * v + rng.normal(0, 0.003, (2000, 1)) * true_n
+    others = centre + rng.uniform(-0.5, 0.5, (1000, 3))
+    points = np.concatenate([on_plane, others])
+    normal, offset, inliers = ransac_plane(points, 0.015, 500, np.random.default_rng(0))
+    assert np.degrees(np.arccos(min(1.0, abs(normal @ true_n)))) < 0.5
+    assert abs(abs(offset) - abs(true_n @ centre)) < 0.002
+    assert np.isin(np.arange(2000), inliers).all()
+    assert (inliers >= 2000).sum() <= 60
+    again = ransac_plane(points, 0.015, 500, np.random.default_rng(0))
+    assert np.array_equal(again[2], inliers) and np.array_equal(again[0], normal)
 
 
 def render_sphere_over_floor(mode: str, planes: bool, seeds=range(4)):

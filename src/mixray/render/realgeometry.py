@@ -143,27 +143,50 @@ class Plane:
         return m
 
 
+def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, rng: np.random.Generator):
+    """(unit normal, offset, inlier indices) of the plane p . n + offset = 0 that RANSAC finds
+    among ``points`` (N x 3, metres): of ``iterations`` planes through 3 random points, the one
+    with the most points within ``distance_m`` (the first of equals), refitted to those points
+    by least squares, with the points within ``distance_m`` of the refit. Whole arrays at
+    once: Open3D's ``segment_plane`` does the same, but importing Open3D takes 0.7 s of a
+    single frame's command."""
+    a, b, c = (points[rng.integers(0, len(points), iterations)] for _ in range(3))
+    normal = np.cross(b - a, c - a)
+    length = np.linalg.norm(normal, axis=1)
+    proper = length > 1e-9  # three distinct, not collinear points
+    normal = normal[proper] / length[proper, None]
+    offset = -np.einsum("ij,ij->i", normal, a[proper])
+    p32, n32, o32 = points.astype(np.float32), normal.astype(np.float32), offset.astype(np.float32)
+    counts = np.concatenate(
+        [
+            (np.abs(p32 @ n32[k : k + 64].T + o32[k : k + 64]) < distance_m).sum(axis=0)
+            for k in range(0, len(normal), 64)  # 64 candidates at a time: bounded memory
+        ]
+    )
+    best = int(np.argmax(counts))
+    inliers = np.flatnonzero(np.abs(points @ normal[best] + offset[best]) < distance_m)
+    centroid = points[inliers].mean(axis=0)
+    refit = np.linalg.svd(points[inliers] - centroid, full_matrices=False)[2][2]
+    return refit, float(-refit @ centroid), np.flatnonzero(np.abs((points - centroid) @ refit) < distance_m)
+
+
 def dominant_planes(
     points_world: np.ndarray, radiance: np.ndarray, camera_pos: np.ndarray, settings: GeometrySettings, seed: int = 0
 ) -> list[Plane]:
-    """Up to ``settings.max_planes`` planes found one after the other by RANSAC (Open3D's
-    ``segment_plane``, seeded) among ``points_world`` (N x 3, metres; ``radiance`` N x 3,
-    env units), each holding at least ``plane_min_fraction`` of the points; each plane's
-    rectangle spans its inliers along their principal axes (1st to 99th percentile), grown by
-    ``plane_growth`` about its centre."""
-    import open3d as o3d
-
-    o3d.utility.random.seed(seed)
+    """Up to ``settings.max_planes`` planes found one after the other by RANSAC
+    (``ransac_plane``, 500 candidates, seeded) among ``points_world`` (N x 3, metres;
+    ``radiance`` N x 3, env units), each holding at least ``plane_min_fraction`` of the
+    points; each plane's rectangle spans its inliers along their principal axes (1st to 99th
+    percentile), grown by ``plane_growth`` about its centre."""
+    rng = np.random.default_rng(seed)
+    points_world = np.asarray(points_world, np.float64)
     remaining = np.arange(len(points_world))
     planes = []
     while len(planes) < settings.max_planes and len(remaining) >= settings.plane_min_fraction * len(points_world):
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_world[remaining].astype(np.float64)))
-        model, inliers = cloud.segment_plane(settings.plane_distance_m, 3, 500)
+        normal, offset, inliers = ransac_plane(points_world[remaining], settings.plane_distance_m, 500, rng)
         if len(inliers) < settings.plane_min_fraction * len(points_world):
             break
-        chosen = remaining[np.asarray(inliers)]
-        scale = np.linalg.norm(model[:3])
-        normal, offset = np.asarray(model[:3], float) / scale, float(model[3]) / scale  # p . n + offset = 0
+        chosen = remaining[inliers]
         pts = points_world[chosen]
         in_plane = pts - np.outer(pts @ normal + offset, normal)
         if np.dot(camera_pos - in_plane.mean(axis=0), normal) < 0:
