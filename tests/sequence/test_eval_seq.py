@@ -1,5 +1,5 @@
 """mixray eval-seq's measures (eval.sequence_eval): the noise-corrected RMSE, the recovery
-count, the camera path and the cache check."""
+count, the camera path, the cache check and the cache's agreement with the frames."""
 
 from __future__ import annotations
 
@@ -47,3 +47,25 @@ def test_a_missing_cache_is_an_input_error_naming_the_file(tmp_path):
     with pytest.raises(mixray.InputError, match="build_eval_seq.py") as err:
         se.check_data(str(tmp_path))
     assert err.value.field == "--data" and err.value.file.endswith("scene.toml")
+
+
+def test_a_frame_rendered_as_eval_seq_renders_it_matches_the_cached_reference():
+    """Frame 0 of the synthetic sequence at 16 spp (filtered, eval-seq's own seed) against the
+    cache's converged reference of it: within 0.009 RMSE, the sequence's mean being 0.006 at
+    the last build (docs/eval_seq.json). A cache rendered with other settings than the frames
+    (the default real geometry, planes on, since it moved) reads 0.021."""
+    import os
+    from dataclasses import replace
+
+    from mixray.render.pipeline import Renderer
+
+    folder = os.path.join(os.path.dirname(__file__), "..", "..", "examples", "eval_seq")
+    scene = se.load_cached_scene(os.path.join(folder, se.SCENE_FILE))
+    cached = se.frame_path(os.path.join(folder, "synthetic"), 0)
+    truth = se.TruthScene(scene)
+    capture = se.synthetic_capture(truth, se.read_rgb(cached, "plate"), se.camera_path()[0])
+    renderer = Renderer(replace(scene, capture=capture))
+    se.place_objects(renderer, 0)
+    frame = renderer.render(seed=se.SEED).composite
+    a, b = (se.read_rgb(cached, f"reference_{h}") for h in "ab")
+    assert corrected_rmse(frame - (a + b) / 2, a - b) < 0.009

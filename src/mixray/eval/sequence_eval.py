@@ -44,6 +44,7 @@ from ..render.capture import Capture
 from ..render.composite import composite
 from ..render.environment import euler_xyz_matrix
 from ..render.pipeline import Renderer
+from ..render.realgeometry import GeometrySettings
 from ..render.temporal import Geometry, TemporalAccumulator, View, pixel_centre_points, warp
 from ..render.virtual import placement_at
 from . import groundtruth
@@ -62,6 +63,15 @@ REFERENCE_SECONDARY = 64  # the reference's secondary samples per primary (aa st
 METHODS = ("spatial", "temporal", "oidn")
 SCENE_FILE = "scene.toml"
 FR1_SCENE = os.path.join("..", "tum_fr1_360", "scene.toml")
+# The real geometry the cached references are rendered with, and the frames evaluated against
+# them: fixed here, not the scenes' (or the default's), so that a change of the default does
+# not leave the cache stale (the temporal filter's error does not depend on it).
+CACHE_GEOMETRY = GeometrySettings(mode="hybrid", extend_planes=False)
+
+
+def load_cached_scene(path: str):
+    """The scene file at ``path`` with the cache's real geometry."""
+    return replace(load_scene(path), geometry=CACHE_GEOMETRY)
 
 
 def camera_path(frames: int = FRAMES, pitch_deg: float = groundtruth.SCENES["desk"].pitch_deg) -> list[np.ndarray]:
@@ -154,7 +164,7 @@ def build_synthetic(folder: str, progress=print) -> None:
     ``folder``/synthetic, the truth and the reference as two independent halves (``_a``,
     ``_b``); seeded (plate 1000 + n, truth halves 2000 + 100 n + k, reference halves
     10000 + 100 n + 10 k + pass)."""
-    scene = load_scene(os.path.join(folder, SCENE_FILE))
+    scene = load_cached_scene(os.path.join(folder, SCENE_FILE))
     truth = TruthScene(scene)
     out = os.path.join(folder, "synthetic")
     os.makedirs(out, exist_ok=True)
@@ -181,7 +191,7 @@ def fr1_frames(folder: str):
     """(scene, [(capture, surface)] per selected frame, exposure) of the bundled fr1_360 sequence."""
     from ..sequence.batch import frame_surface, fuse, sequence_exposure
 
-    scene = load_scene(os.path.join(folder, FR1_SCENE))
+    scene = load_cached_scene(os.path.join(folder, FR1_SCENE))
     fused, failures = fuse(scene)
     if failures:
         raise InputError(scene.path, "sequence", f"frames that do not load: {failures}")
@@ -313,7 +323,7 @@ def check_data(folder: str) -> None:
 
 def evaluate_synthetic(folder: str, progress=None) -> tuple[dict, dict]:
     """(records with the temporal extras, the run) of the synthetic sequence."""
-    scene = load_scene(os.path.join(folder, SCENE_FILE))
+    scene = load_cached_scene(os.path.join(folder, SCENE_FILE))
     truth_scene = TruthScene(scene)
     poses = camera_path()
     cached = [frame_path(os.path.join(folder, "synthetic"), n) for n in range(FRAMES)]
