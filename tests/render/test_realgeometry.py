@@ -81,6 +81,15 @@ def test_ransac_finds_a_noisy_plane_among_outliers():
     assert np.array_equal(again[2], inliers) and np.array_equal(again[0], normal)
 
 
+def test_no_plane_is_fitted_to_too_few_or_collinear_points():
+    """No points, two points, and points on one line hold no plane: none is fitted."""
+    from mixray.render.realgeometry import dominant_planes
+
+    line = np.outer(np.linspace(0.0, 1.0, 50), [1.0, 2.0, 3.0])
+    for points in (np.zeros((0, 3)), line[:2], line):
+        assert dominant_planes(points, np.ones_like(points), np.zeros(3), GeometrySettings()) == []
+
+
 def render_sphere_over_floor(mode: str, planes: bool, seeds=range(4)):
     """A grey virtual sphere floating above a real floor seen 50 degrees from above, under a
     constant white sky: (the renderer, mean E_dir_v over the frames, the last frame)."""

@@ -147,13 +147,15 @@ def ransac_plane(points: np.ndarray, distance_m: float, iterations: int, rng: np
     """(unit normal, offset, inlier indices) of the plane p . n + offset = 0 that RANSAC finds
     among ``points`` (N x 3, metres): of ``iterations`` planes through 3 random points, the one
     with the most points within ``distance_m`` (the first of equals), refitted to those points
-    by least squares, with the points within ``distance_m`` of the refit. Whole arrays at
-    once: Open3D's ``segment_plane`` does the same, but importing Open3D takes 0.7 s of a
-    single frame's command."""
+    by least squares, with the points within ``distance_m`` of the refit; None where no three
+    drawn points span a plane. Whole arrays at once: Open3D's ``segment_plane`` does the
+    same, but importing Open3D takes 0.7 s of a single frame's command."""
     a, b, c = (points[rng.integers(0, len(points), iterations)] for _ in range(3))
     normal = np.cross(b - a, c - a)
     length = np.linalg.norm(normal, axis=1)
     proper = length > 1e-9  # three distinct, not collinear points
+    if not proper.any():
+        return None
     normal = normal[proper] / length[proper, None]
     offset = -np.einsum("ij,ij->i", normal, a[proper])
     p32, n32, o32 = points.astype(np.float32), normal.astype(np.float32), offset.astype(np.float32)
@@ -182,10 +184,13 @@ def dominant_planes(
     points_world = np.asarray(points_world, np.float64)
     remaining = np.arange(len(points_world))
     planes = []
-    while len(planes) < settings.max_planes and len(remaining) >= settings.plane_min_fraction * len(points_world):
-        normal, offset, inliers = ransac_plane(points_world[remaining], settings.plane_distance_m, 500, rng)
-        if len(inliers) < settings.plane_min_fraction * len(points_world):
+    while len(planes) < settings.max_planes and len(remaining) >= max(
+        3, settings.plane_min_fraction * len(points_world)
+    ):
+        fit = ransac_plane(points_world[remaining], settings.plane_distance_m, 500, rng)
+        if fit is None or len(fit[2]) < settings.plane_min_fraction * len(points_world):
             break
+        normal, offset, inliers = fit
         chosen = remaining[inliers]
         pts = points_world[chosen]
         in_plane = pts - np.outer(pts @ normal + offset, normal)
