@@ -228,10 +228,18 @@ def plane_table(planes: list[Plane], rows: int):
     that every frame traces the same kernels whatever its number of planes."""
     table = np.zeros((rows, PLANE_ROW), np.float32)
     for k, pl in enumerate(planes):
-        table[k, 0:3], table[k, 3], table[k, 4:7] = pl.normal, -pl.normal @ pl.centre, pl.centre
-        table[k, 7:10], table[k, 10:13] = pl.axes[0] / pl.half_extent[0], pl.axes[1] / pl.half_extent[1]
-        table[k, 13:16] = pl.radiance
-    return device_copy(table.ravel(), mi.Float)
+        values = {
+            "normal": pl.normal,
+            "offset": [-pl.normal @ pl.centre],
+            "centre": pl.centre,
+            "axis_u": pl.axes[0] / pl.half_extent[0],
+            "axis_v": pl.axes[1] / pl.half_extent[1],
+            "radiance": pl.radiance,
+        }
+        for name, value in values.items():
+            first = PLANE_COLUMNS[name]
+            table[k, first : first + len(value)] = value
+    return device_copy(table, mi.Float)
 
 
 @dataclass
