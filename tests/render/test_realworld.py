@@ -255,3 +255,34 @@ def test_holes_take_the_depth_of_the_nearest_measured_pixel():
     rows = slice(5, 15)
     # Columns 5-12 are nearer the 1 m pixels (left, above, below), 17-24 nearer the 3 m ones.
     assert np.all(filled[rows, 5:13] == 1.0) and np.all(filled[rows, 17:25] == 3.0)
+
+
+def test_rays_marched_together_answer_as_each_alone():
+    """``march_rays`` steps several rays of one origin in one loop, each frozen once it has
+    hit, left the image or taken its steps: every ray's (hit, t, pixel) is bit for bit its
+    answer marched alone, whichever of a pair stops first (rays at the plane in and outside
+    the image, and away from it, so that pairs stop at very different steps)."""
+    import mitsuba as mi
+
+    depth = 2.0
+    realmap = RealWorldMap(plane_capture([0, 0, depth], tilted_normal(25, -15), INTR, W, H))
+    rng = np.random.default_rng(7)
+    n = 3000
+    oz = rng.uniform(0.3, 1.6, n)
+    origins = np.stack(
+        [(rng.uniform(4, W - 5, n) - INTR.cx) / INTR.fx * oz, (rng.uniform(4, H - 5, n) - INTR.cy) / INTR.fy * oz, oz],
+        1,
+    )
+    directions = rng.normal(size=(2, n, 3))
+    directions[0, :, 2] = np.abs(directions[0, :, 2])  # towards the plane ...
+    directions /= np.linalg.norm(directions, axis=2, keepdims=True)  # ... and anywhere
+    active = [rng.uniform(size=n) < 0.9, np.ones(n, bool)]
+    o = mi.Point3f(origins.T.astype(np.float32))
+    rays = [(mi.Vector3f(d.T.astype(np.float32)), mi.Bool(a)) for d, a in zip(directions, active)]
+    together = realmap.march_rays(o, rays)
+    hits = [np.array(h) for h, _, _ in together]
+    assert 0.2 < hits[0].mean() < 0.9 and hits[1].mean() < hits[0].mean()  # they stop apart
+    for (d, a), answer in zip(rays, together):
+        alone = realmap.march(o, d, a)
+        for x, y in zip(answer, alone):
+            assert np.array_equal(np.array(x), np.array(y))

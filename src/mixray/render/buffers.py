@@ -21,6 +21,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .device import evaluate
+
 
 @dataclass(frozen=True)
 class BufferSpec:
@@ -305,6 +307,4 @@ def accumulate(prim, lanes, aa: int, secondary: int, footprint) -> Buffers:
         out[f"position_{suffix}"] = position / dr.maximum(dr.select(mine, count, more_count), 1.0)
         kind_normal = dr.select(mine, dr.block_sum(prim.n * weight, aa), getattr(footprint, f"normal_{suffix}"))
         out[f"normal_{suffix}"] = kind_normal / dr.maximum(dr.norm(kind_normal), 1e-12)
-    buffers = Buffers(**out)
-    dr.eval(buffers)
-    return buffers
+    return evaluate(Buffers(**out))

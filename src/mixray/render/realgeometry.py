@@ -372,12 +372,21 @@ class RealWorld:
         trace_ss_sray / trace_ss_iray in the "screen" mode); where the march runs and there
         are real shapes (hybrid, or planes), they answer the march's misses among the rays
         of ``resolve`` (default: all; the tracer passes the rays from virtual surfaces)."""
+        return self.trace_rays(origin, [(direction, active, resolve)])[0]
+
+    def trace_rays(self, origin, rays: list) -> list:
+        """``trace`` of several rays per lane from one origin, ``rays`` a list of (world
+        direction, active, resolve): their marches run in one loop."""
         if self.mode == "mesh":
-            return self.geometry.trace(origin, direction, active)
-        hit, t, pixel = self.realmap.march(origin, direction, active)
-        radiance = dr.gather(mi.Color3f, self.cam_radiance, pixel, hit)
-        if self.geometry is None:
-            return hit, t, radiance
-        missed = active & ~hit if resolve is None else active & ~hit & resolve
-        g_hit, g_t, g_radiance = self.geometry.trace(origin, direction, missed)
-        return hit | g_hit, dr.select(hit, t, g_t), dr.select(hit, radiance, g_radiance)
+            return [self.geometry.trace(origin, d, active) for d, active, _ in rays]
+        marched = self.realmap.march_rays(origin, [(d, active) for d, active, _ in rays])
+        out = []
+        for (d, active, resolve), (hit, t, pixel) in zip(rays, marched):
+            radiance = dr.gather(mi.Color3f, self.cam_radiance, pixel, hit)
+            if self.geometry is None:
+                out.append((hit, t, radiance))
+                continue
+            missed = active & ~hit if resolve is None else active & ~hit & resolve
+            g_hit, g_t, g_radiance = self.geometry.trace(origin, d, missed)
+            out.append((hit | g_hit, dr.select(hit, t, g_t), dr.select(hit, radiance, g_radiance)))
+        return out

@@ -17,6 +17,8 @@ figures behind the constants.
 
 from __future__ import annotations
 
+import functools
+import operator
 from dataclasses import dataclass
 
 import cv2
@@ -249,8 +251,10 @@ class RealWorldMap:
         t = dr.clip(t_plane, 0.8 * t_centre, 1.25 * t_centre)
         return t, origin + t * direction, n
 
-    def _march_steps(self, o, d, state, max_steps: int):
-        """Advance the march state (i, t, dz_prev, dz, hit, going, uv_prev) until step ``max_steps``.
+    def _march_steps(self, o, directions: list, states: list, max_steps: int) -> list:
+        """Advance the march states (i, t, dz_prev, dz, hit, going, uv_prev), one per
+        camera-frame direction from the common origin ``o``, until step ``max_steps``: the
+        rays march in one loop, so that their texel reads overlap in time.
 
         A step hits where its point lies behind the surface (``z_far``) by less than the
         surface's thickness plus how far the step can have carried it there: the ray's own
@@ -258,38 +262,61 @@ class RealWorldMap:
         displacement (``depth_gradients``), so that a step crossing a slanted surface counts."""
         s, intr = self.settings, self.intr
         step_fraction = 1.0 - 1.0 / s.growth  # step length / distance, geometric schedule
+        width = len(states[0])
 
-        def cond(i, t, dz_prev, dz, hit, going, uv_prev):
-            return going & (i < max_steps)
+        def moving(state):
+            return state[5] & (state[0] < max_steps)
 
-        def body(i, t, dz_prev, dz, hit, going, uv_prev):
+        def step(d, state):
+            i, t, dz_prev, dz, hit, going, uv_prev = state
+            active = moving(state)
             p = o + t * d
             u, v = intr.project_inv_z(p.x, p.y, dr.rcp(p.z))
-            pixel, inside = self.pixel_index(u, v, p.z > s.near_m)
+            pixel, inside = self.pixel_index(u, v, active & (p.z > s.near_m))
             z_far, g_x, g_y = unpack_march_texel(dr.gather(mi.UInt64, self.march_texels, pixel, inside))
-            dz_prev, dz = dz, p.z - z_far
+            dz_next = p.z - z_far
             under_step = dr.abs(u - uv_prev.x) * g_x + dr.abs(v - uv_prev.y) * g_y
-            hit = inside & (dz > 0) & (dz < s.thickness_m + dr.abs(d.z) * t * step_fraction + under_step)
-            going = inside & ~hit
-            return i + 1, dr.select(hit, t, t * s.growth), dz_prev, dz, hit, going, mi.Point2f(u, v)
+            hit_next = inside & (dz_next > 0) & (dz_next < s.thickness_m + dr.abs(d.z) * t * step_fraction + under_step)
+            stepped = (i + 1, dr.select(hit_next, t, t * s.growth), dz, dz_next, hit_next, inside & ~hit_next)
+            return tuple(dr.select(active, a, b) for a, b in zip(stepped + (mi.Point2f(u, v),), state))
 
-        return dr.while_loop(state, cond, body, labels=("i", "t", "dz_prev", "dz", "hit", "going", "uv_prev"))
+        def split(flat):
+            return [flat[k * width : (k + 1) * width] for k in range(len(directions))]
+
+        def cond(*flat):
+            go = [moving(state) for state in split(flat)]
+            return functools.reduce(operator.or_, go)
+
+        def body(*flat):
+            return sum((step(d, state) for d, state in zip(directions, split(flat))), ())
+
+        flat = dr.while_loop(sum(states, ()), cond, body)
+        return split(flat)
 
     def march(self, origin_world, dir_world, active):
         """trace_ss_ray: (hit, distance t in metres or +inf, hit pixel index)."""
+        return self.march_rays(origin_world, [(dir_world, active)])[0]
+
+    def march_rays(self, origin_world, rays: list) -> list:
+        """trace_ss_ray of several rays per lane from one origin, ``rays`` a list of (world
+        direction, active): one (hit, distance t in metres or +inf, hit pixel index) each."""
         s = self.settings
         o = transform_point(self.world_to_cam, origin_world)
-        d = rotate(self.world_to_cam, dir_world)
+        directions = [rotate(self.world_to_cam, d) for d, _ in rays]
         uv = mi.Point2f(*self.intr.project(o.x, o.y, o.z))
-        state = (mi.UInt32(0), mi.Float(s.t_start_m), mi.Float(0.0), mi.Float(0.0), mi.Bool(False), mi.Bool(active), uv)
-        state = self._march_steps(o, d, state, s.steps)
-        i, t, dz_prev, dz, hit, _, _ = state
-        # Refine linearly between the last point in front (dz_prev < 0) and the first behind.
-        t_prev = t / s.growth
-        crossed = hit & (dz_prev < 0) & (i > 1)
-        refined = t_prev + (t - t_prev) * (-dz_prev) / dr.maximum(dz - dz_prev, 1e-9)
-        t_hit = dr.select(hit, dr.select(crossed, refined, t), dr.inf)
-        p_hit = o + t_hit * d
-        u, v = self.intr.project(p_hit.x, p_hit.y, p_hit.z)
-        pixel, _ = self.pixel_index(u, v, hit)
-        return hit, t_hit, pixel
+        states = [
+            (mi.UInt32(0), mi.Float(s.t_start_m), mi.Float(0.0), mi.Float(0.0), mi.Bool(False), mi.Bool(active), uv)
+            for _, active in rays
+        ]
+        out = []
+        for d, (i, t, dz_prev, dz, hit, _, _) in zip(directions, self._march_steps(o, directions, states, s.steps)):
+            # Refine linearly between the last point in front (dz_prev < 0) and the first behind.
+            t_prev = t / s.growth
+            crossed = hit & (dz_prev < 0) & (i > 1)
+            refined = t_prev + (t - t_prev) * (-dz_prev) / dr.maximum(dz - dz_prev, 1e-9)
+            t_hit = dr.select(hit, dr.select(crossed, refined, t), dr.inf)
+            p_hit = o + t_hit * d
+            u, v = self.intr.project(p_hit.x, p_hit.y, p_hit.z)
+            pixel, _ = self.pixel_index(u, v, hit)
+            out.append((hit, t_hit, pixel))
+        return out

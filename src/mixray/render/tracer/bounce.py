@@ -20,7 +20,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..device import device_vectors
+from ..device import device_vectors, evaluate
 from ..realgeometry import RealWorld
 
 BOUNCE_BUFFERS = ("E_ind_v", "L_glossy", "L_glossy_scene")  # the virtual surfaces' light from real hits
@@ -49,6 +49,4 @@ def merge_bounce(buffers, again, virtual):
         for k in BOUNCE_BUFFERS
         if getattr(buffers, k) is not None
     }
-    merged = replace(buffers, **fields)
-    dr.eval(*fields.values())
-    return merged
+    return replace(buffers, **evaluate(fields))

@@ -10,7 +10,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..camera import camera_rays, face_against
-from ..device import device_copy
+from ..device import device_copy, evaluate
 from .sampling import SEED_FOOTPRINT, SEED_PRIMARY, TraceSettings, rng_stream, subpixel_positions
 
 FOOTPRINT_SAMPLES = 16  # more camera rays per pixel over the virtual objects' screen footprint
@@ -88,8 +88,7 @@ def trace_primary(realmap, virtual, settings: TraceSettings, pixels) -> PrimaryH
         object_id=dr.select(shows_virtual, virtual.object_index(si, shows_virtual) + 1, 0),
         pixel=pixel,
     )
-    dr.eval(prim)
-    return prim
+    return evaluate(prim)
 
 
 def footprint_samples(realmap, virtual, settings: TraceSettings, pixels: np.ndarray) -> FootprintSums:

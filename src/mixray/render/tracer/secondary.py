@@ -19,6 +19,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..camera import face_against
+from ..device import evaluate
 from ..environment import LUMINANCE
 from .primary import PrimaryHits
 from .sampling import (
@@ -90,9 +91,6 @@ class HitLight:
     pdf_env: object
     u_bounce: object = None
 
-    def arrays(self) -> tuple:
-        return tuple(x for x in (self.d_env, self.l_env, self.pdf_env, self.u_bounce) if x is not None)
-
     def gather(self, lanes) -> HitLight:
         """The lanes ``lanes`` (mi.UInt32) of every field."""
         fields = (self.d_env, self.l_env, self.pdf_env, self.u_bounce)
@@ -128,7 +126,7 @@ def draw_secondary(prim: PrimaryHits, realmap, env, settings, glossy_scene: bool
     # Materialise the sampled directions and radiance, which every kernel below reads, so that
     # none recomputes them; the primary hit's fields are gathered where they are read (a
     # primary sample's secondaries are adjacent lanes: cheaper than writing them out).
-    dr.eval(d_env, l_env, pdf_env, wi, pdf_i, cos_i, *hit_light.arrays())
+    d_env, l_env, pdf_env, wi, pdf_i, cos_i, hit_light = evaluate(d_env, l_env, pdf_env, wi, pdf_i, cos_i, hit_light)
     samples = SecondarySamples(hit, origin, d_env, l_env, pdf_env, dr.dot(hit.n, d_env), wi, pdf_i, cos_i, lobe_prob)
     return samples, hit_light
 
@@ -141,23 +139,30 @@ def trace_secondary(prim: PrimaryHits, scene, settings) -> LaneEstimates:
     is_real = s.hit.is_real
     zero = mi.Color3f(0.0)
 
-    # --- Direct illumination (lines 14-25)
+    # Both rays of a sample against the virtual geometry, then against the real world, whose
+    # marches share one loop (distances t in metres, +inf where nothing is hit).
     lit = s.cos_env > 0
-    shadow_ray = mi.Ray3f(s.origin, s.d_env)
-    hit_dist_v = virtual.hit_distance(shadow_ray, lit)  # trace_optix_sray
-    hit_r, hit_dist_r = real.occlusion(s.origin, s.d_env, lit, ~is_real | dr.isfinite(hit_dist_v))  # trace_ss_sray
+    valid = (s.cos_i > 0) & (s.pdf_i > 0)
+    t_dir_v = virtual.hit_distance(mi.Ray3f(s.origin, s.d_env), lit)  # trace_optix_sray
+    t_ind_v, l_ind_v = trace_virtual_iray(mi.Ray3f(s.origin, s.wi), valid, real, virtual, hit_light)
+    (hit_dir_r, t_dir_r, _), (hit_ind_r, t_ind_r, l_ind_r) = real.trace_rays(
+        s.origin,
+        [(s.d_env, lit, ~is_real | dr.isfinite(t_dir_v)), (s.wi, valid, ~is_real | dr.isfinite(t_ind_v))],
+    )  # trace_ss_sray, trace_ss_iray
+
+    # --- Direct illumination (lines 14-25)
     e_sample = s.l_env * (dr.maximum(s.cos_env, 0.0) / s.pdf_env)
-    unoccluded_r = lit & ~hit_r
-    unoccluded_rv = unoccluded_r & ~dr.isfinite(hit_dist_v)
+    unoccluded_r = lit & ~hit_dir_r
+    unoccluded_rv = unoccluded_r & ~dr.isfinite(t_dir_v)
     out = LaneEstimates(
         is_real=is_real,
         e_dir_r=dr.select(is_real & unoccluded_r, e_sample, zero),
         e_dir_rv=dr.select(is_real & unoccluded_rv, e_sample, zero),
         e_dir_v=dr.select(~is_real & unoccluded_rv, e_sample, zero),
-        dist_dir=dr.select(lit, dr.minimum(hit_dist_v, hit_dist_r), dr.inf),
-        dist_dir_r=dr.select(lit, hit_dist_r, dr.inf),
-        lambda_dir=occluder_slope(s.cos_env, dr.minimum(hit_dist_v, hit_dist_r), lit),
-        lambda_dir_r=occluder_slope(s.cos_env, hit_dist_r, lit),
+        dist_dir=dr.select(lit, dr.minimum(t_dir_v, t_dir_r), dr.inf),
+        dist_dir_r=dr.select(lit, t_dir_r, dr.inf),
+        lambda_dir=occluder_slope(s.cos_env, dr.minimum(t_dir_v, t_dir_r), lit),
+        lambda_dir_r=occluder_slope(s.cos_env, t_dir_r, lit),
     )
     if scene.sun_luminance is not None:  # the same samples' part from the map's sun
         sun = dr.dot(s.l_env, mi.Color3f(*map(float, LUMINANCE))) >= scene.sun_luminance
@@ -166,23 +171,19 @@ def trace_secondary(prim: PrimaryHits, scene, settings) -> LaneEstimates:
         out.e_sun_v = dr.select(~is_real & unoccluded_rv & sun, e_sample, zero)
 
     # --- Indirect illumination (lines 26-40)
-    valid = (s.cos_i > 0) & (s.pdf_i > 0)
-    ray_ind = mi.Ray3f(s.origin, s.wi)
-    hit_dist_v, l_ind_v = trace_virtual_iray(ray_ind, valid, real, virtual, hit_light)
-    hit_r, hit_dist_r, l_ind_r = real.trace(s.origin, s.wi, valid, ~is_real | dr.isfinite(hit_dist_v))  # trace_ss_iray
-    nearest_virtual = dr.isfinite(hit_dist_v) & (hit_dist_v < hit_dist_r)
+    nearest_virtual = dr.isfinite(t_ind_v) & (t_ind_v < t_ind_r)
     # Nearer hit wins; only-virtual / only-real hits and misses are the cases line 37 omits.
-    l_ind_rv = dr.select(nearest_virtual, l_ind_v, dr.select(hit_r, l_ind_r, zero))
+    l_ind_rv = dr.select(nearest_virtual, l_ind_v, dr.select(hit_ind_r, l_ind_r, zero))
     weight = dr.select(valid, s.cos_i / dr.maximum(s.pdf_i, 1e-20), 0.0)
     out.e_ind_rv = dr.select(is_real, l_ind_rv * weight, zero)
     out.e_ind_v = dr.select(is_real, zero, l_ind_rv * weight)
-    out.e_ind_r = dr.select(is_real & hit_r, l_ind_r * weight, zero)
-    out.dist_ind = dr.select(valid, dr.minimum(hit_dist_v, hit_dist_r), dr.inf)
-    out.dist_ind_r = dr.select(valid, hit_dist_r, dr.inf)
-    out.lambda_ind = occluder_slope(s.cos_i, dr.minimum(hit_dist_v, hit_dist_r), valid)
-    out.lambda_ind_r = occluder_slope(s.cos_i, hit_dist_r, valid)
+    out.e_ind_r = dr.select(is_real & hit_ind_r, l_ind_r * weight, zero)
+    out.dist_ind = dr.select(valid, dr.minimum(t_ind_v, t_ind_r), dr.inf)
+    out.dist_ind_r = dr.select(valid, t_ind_r, dr.inf)
+    out.lambda_ind = occluder_slope(s.cos_i, dr.minimum(t_ind_v, t_ind_r), valid)
+    out.lambda_ind_r = occluder_slope(s.cos_i, t_ind_r, valid)
     if glossy_scene:
-        escaped = ~dr.isfinite(hit_dist_v) & ~hit_r
+        escaped = ~dr.isfinite(t_ind_v) & ~hit_ind_r
         from_env, from_scene = glossy_radiance(s, scene.env, unoccluded_rv, valid, l_ind_rv, escaped)
         out.glossy = from_env + from_scene
         out.glossy_scene = from_scene
@@ -253,12 +254,13 @@ def shade_virtual_hit(ray, real, virtual, light: HitLight):
     lit = hit & (cos_env > 0)
     origin = offset_origin(si.p, n, si.t)
     blocked_v = dr.isfinite(virtual.hit_distance(mi.Ray3f(origin, d_env), lit))
-    blocked_r, _ = real.occlusion(origin, d_env, lit & ~blocked_v)
-    visible = lit & ~blocked_v & ~blocked_r
-    direct = dr.select(visible, k_d * l_env * (cos_env / (np.pi * pdf_env)), mi.Color3f(0.0))
+    shadow = (d_env, lit & ~blocked_v, None)
     if light.u_bounce is None:
-        return direct
-    d_bounce = mi.Frame3f(n).to_world(mi.warp.square_to_cosine_hemisphere(light.u_bounce))
-    t_v = virtual.hit_distance(mi.Ray3f(origin, d_bounce), hit)
-    hit_r, t_r, l_real = real.trace(origin, d_bounce, hit)
-    return direct + dr.select(hit_r & (t_r < t_v), k_d * l_real, mi.Color3f(0.0))
+        (blocked_r, _, _), bounce = real.trace_rays(origin, [shadow])[0], mi.Color3f(0.0)
+    else:
+        d_bounce = mi.Frame3f(n).to_world(mi.warp.square_to_cosine_hemisphere(light.u_bounce))
+        t_v = virtual.hit_distance(mi.Ray3f(origin, d_bounce), hit)
+        (blocked_r, _, _), (hit_r, t_r, l_real) = real.trace_rays(origin, [shadow, (d_bounce, hit, None)])
+        bounce = dr.select(hit_r & (t_r < t_v), k_d * l_real, mi.Color3f(0.0))
+    visible = lit & ~blocked_v & ~blocked_r
+    return dr.select(visible, k_d * l_env * (cos_env / (np.pi * pdf_env)), mi.Color3f(0.0)) + bounce
