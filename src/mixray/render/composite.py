@@ -27,6 +27,7 @@ from .environment import LUMINANCE
 
 GUARD_FRACTION = 0.05
 ASSUMED_REAL_ALBEDO = 0.5
+EXPOSURE_CHUNK = 256  # normals a block of estimate_exposure's cosine matrix (4 MB at 4096 table entries)
 
 
 @dataclass
@@ -73,7 +74,10 @@ def estimate_exposure(l_cam: np.ndarray, normal_world: np.ndarray, table, stride
     lum_cam = l_cam[::stride, ::stride].reshape(-1, 3) @ LUMINANCE
     dirs, radiance, pdf = table.to_numpy()
     weight = (radiance @ LUMINANCE) / pdf
-    e_n = np.maximum(n @ dirs.T, 0.0) @ weight / table.size
+    e_n = np.empty(len(n), np.result_type(n, dirs, weight))
+    for start in range(0, len(n), EXPOSURE_CHUNK):  # each chunk's cosines stay in the cache
+        cosines = n[start : start + EXPOSURE_CHUNK] @ dirs.T
+        e_n[start : start + EXPOSURE_CHUNK] = np.maximum(cosines, 0.0, out=cosines) @ weight / table.size
     ok = (e_n > 1e-8 * max(e_n.max(), 1e-30)) & (lum_cam > 0)
     if not ok.any():
         return 1.0

@@ -18,6 +18,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..device import evaluate
 from .grid import PASS_BLOCK, PassBlocks, PixelGrid, Window
 from .packing import fast_exp, pack_shared_exponent, unpack_shared_exponent_step, unpack_surface
 from .plan import FilterSettings
@@ -74,8 +75,7 @@ def fill_from_neighbours(
         body,
     )
     count, sums = out[1], out[2:]
-    means = [x / dr.maximum(count, 1.0) for x in sums]
-    dr.eval(means, count)
+    means, count = evaluate([x / dr.maximum(count, 1.0) for x in sums], count)
     return means, count > 0
 
 
@@ -147,8 +147,7 @@ def separable_pass(arrays: PassArrays, values: dict, taps, axis: int, settings: 
     for g, (a, f) in enumerate(kernels):
         groups.setdefault((id(a), f if isinstance(f, float) else id(f)), []).append(g)
     members = list(groups.values())
-    words = [pack_shared_exponent(values[name], scale) for name in names]
-    dr.eval(words)
+    words = evaluate([pack_shared_exponent(values[name], scale) for name in names])
     # The block's pixels: what the weights need of each centre.
     pixels = []
     for p in range(PASS_BLOCK):

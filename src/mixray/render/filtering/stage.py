@@ -30,6 +30,7 @@ import numpy as np
 from ...timing import section
 from ..buffers import Buffers
 from ..camera import kernel_vector
+from ..device import evaluate
 from ..fourier import brho_phong
 from .accumulation import narrow_sigmas
 from .bands import DirectBand, by_nearest_exponent, normal_bands, pixel_bands
@@ -50,9 +51,7 @@ def filter_inputs(grid: PixelGrid, buffers: Buffers) -> Buffers:
             return grid.to_drjit(x)
         return mi.Vector3f(x) if dr.depth_v(x) > 1 else x
 
-    out = Buffers(**{k: device(getattr(buffers, k)) for k in names if getattr(buffers, k) is not None})
-    dr.eval(out)
-    return out
+    return evaluate(Buffers(**{k: device(getattr(buffers, k)) for k in names if getattr(buffers, k) is not None}))
 
 
 def glossy_control_variate(lobe_expected, lobe: list, free: list) -> list:
@@ -237,7 +236,7 @@ class AxisAlignedFilter:
         complete = ((cover == 0) | filled["real"]) & ((cover == 1) | filled["virtual"])
         filtered["M"] = dr.select(complete, cover, m)
         with section(profile, "filter.merge"):
-            dr.eval(filtered)
+            filtered = evaluate(filtered)
         return filtered, sig_px
 
     def _filter_kind(self, plan: KindPlan, values: dict, sun: dict):
@@ -259,11 +258,10 @@ class AxisAlignedFilter:
         # a contact shadow is lighter.
         taps = [dr.minimum(taps, dr.maximum(reach, s.symmetric_min_taps)) for reach in plan.reaches]
         dr.eval(surface, taps, plan.kernels, plan.metres_per_px, holds, centres)
-        demodulation = self._demodulation(plan)
-        dr.eval(demodulation)
+        demodulation = evaluate(self._demodulation(plan))
         values = dict(values)
         values.update({k: [values[k][c] / d[c] for c in range(3)] for k, d in demodulation.items()})
-        dr.eval(values)
+        values = evaluate(values)
         # One scale for the kind's buffers: 5 exponent bits span 2^31, so a buffer smaller
         # than the largest loses nothing above 2^-31 of the largest's values.
         # Opaque: as a literal, every new power of two would compile new pass kernels.
