@@ -290,3 +290,38 @@ def test_a_real_pixel_in_an_unseen_walls_shadow_is_not_darkened_by_a_ball_in_it(
     _, unseen = frame(planes=False)
     assert unseen.E_sun_rv[shaded].sum() < 0.5 * unseen.E_sun_r[shaded].sum()
     np.testing.assert_array_equal(b.E_sun_rv[shaded], b.E_sun_r[shaded])
+
+
+def test_a_plane_mesh_leaves_out_what_the_frame_sees(floor_scene_parts):
+    """The floor's plane as the same-input peer gets it (``plane_meshes``): the squares whose
+    centre projects into the image onto the visible floor are left out (the tracer ignores
+    the plane there, and a peer's camera would see it), every other square is kept; so the
+    kept share is the share of the rectangle outside the image, computed here by projecting
+    the squares' centres with the camera model, to one square's share."""
+    capture, _ = floor_scene_parts
+    scene = Scene(capture, constant_environment(), [], TraceSettings(), geometry=GeometrySettings("hybrid", True))
+    geometry = Renderer(scene).real_geometry
+    (plane,) = geometry.planes
+    cells = 40
+    ((vertices, faces),) = geometry.plane_meshes(cells)
+    assert vertices.shape == ((cells + 1) ** 2, 3) and faces.shape[1] == 3 and len(faces) % 2 == 0
+    assert np.abs((vertices - plane.centre) @ plane.normal).max() < 1e-5  # on the plane
+    first = faces[: len(faces) // 2]  # each kept square's first triangle: corners 0, 1, 2
+    centres = (vertices[first[:, 0]] + vertices[first[:, 2]]) / 2  # the square's centre
+    cam = (centres - capture.cam_to_world[:3, 3]) @ capture.cam_to_world[:3, :3]
+    u, v = capture.intrinsics.project(cam[:, 0], cam[:, 1], cam[:, 2])
+    h, w = capture.shape
+    in_image = (cam[:, 2] > 0.05) & (u > 0) & (u < w - 1) & (v > 0) & (v < h - 1)
+    assert not in_image.any()  # no kept square lies on the visible floor
+    grid = (np.arange(cells) + 0.5) / cells * 2 - 1
+    gu, gv = np.meshgrid(grid, grid)
+    all_centres = (
+        plane.centre
+        + (gu.ravel()[:, None] * plane.axes[0] * plane.half_extent[0])
+        + (gv.ravel()[:, None] * plane.axes[1] * plane.half_extent[1])
+    )
+    cam_all = (all_centres - capture.cam_to_world[:3, 3]) @ capture.cam_to_world[:3, :3]
+    ua, va = capture.intrinsics.project(cam_all[:, 0], cam_all[:, 1], cam_all[:, 2])
+    seen = (cam_all[:, 2] > 0.05) & (ua > -0.5) & (ua < w - 0.5) & (va > -0.5) & (va < h - 0.5)
+    assert 0.05 < seen.mean() < 0.5  # the rectangle reaches well beyond the image
+    assert len(faces) / 2 / cells**2 == pytest.approx(1 - seen.mean(), abs=2 / cells**2 + 0.01)

@@ -211,7 +211,8 @@ def mode_records(runs: dict, context: _RecordContext) -> dict:
             key = len(planes) > 0
             if key not in peers:
                 context.say(f"{context.name}: same-input peer ({'depth mesh + planes' if key else 'depth mesh'})")
-                peer = SameInputPeer.of(r.scene, r.realmap.depth_filled_m, run["converged_buf"], r.exposure, planes)
+                geometry = r.real_geometry if key else None
+                peer = SameInputPeer.of(r.scene, r.realmap.depth_filled_m, run["converged_buf"], r.exposure, geometry)
                 peers[key] = peer_curves(peer)
             peer_fields = peer_record(peers[key], truth, filter_error, run["t_ours"])
         rmse16 = rmse(run["frame"].composite, truth)

@@ -169,21 +169,19 @@ def peer_scene(
 ):
     """The Mitsuba peer of a scene (``io.scene_file.Scene``) as mixray knows it: the filled
     depth map as a mesh (``depth_mesh``), the virtual objects (unless ``objects`` is False),
-    ``planes`` ((``realgeometry.Plane``, RGB albedo) pairs: rectangles, as hybrid mode's
-    extended planes), the environment, Mitsuba ``path`` at ``max_depth`` (3: the bench's
+    ``planes`` ((vertices, triangles, RGB albedo): hybrid mode's extended planes where the
+    tracer meets them, ``RealGeometry.plane_meshes``, two-sided as there), the environment, Mitsuba ``path`` at ``max_depth`` (3: the bench's
     peer; -1: every bounce, as ``eval.same_input`` runs it against a truth of every bounce),
     seen by the capture's pinhole camera. The one builder of the peer for ``bench`` (its
     timings), ``eval.same_input`` and ``scripts/peer_render.py``."""
     intr, (h, w) = scene.capture.intrinsics, scene.capture.shape
     shapes = {f"object_{i}_{k}": shape for i, o in enumerate(scene.objects) for k, shape in enumerate(load_shapes(o))}
-    quads = {
-        f"plane_{i}": {
-            "type": "rectangle",
-            "to_world": mi.ScalarTransform4f(plane.to_world().tolist()),
-            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [float(x) for x in rgb]}},
-        }
-        for i, (plane, rgb) in enumerate(planes)
-    }
+    quads = {}
+    for i, (vertices, faces, rgb) in enumerate(planes):
+        if len(faces):
+            quads[f"plane_{i}"] = mesh = mitsuba_mesh(f"plane_{i}", vertices, faces)
+            reflectance = {"type": "rgb", "value": [float(x) for x in rgb]}
+            mesh.set_bsdf(mi.load_dict({"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": reflectance}}))
     return mi.load_dict(
         {
             "type": "scene",

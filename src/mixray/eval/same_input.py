@@ -17,7 +17,9 @@ from the capture as mixray sees it.
   geometry both renderers share). Both renders use the same seed, so their noise where the
   objects change nothing cancels.
 * Planes: in hybrid mode with ``extend_planes`` the peer gets mixray's extended planes too,
-  each a rectangle with the mean recovered albedo of the pixels on its visible part.
+  where the tracer meets them (``RealGeometry.plane_meshes``: not where the frame sees the
+  plane onto or in front of the visible surface, which the peer's camera would otherwise
+  see too), two-sided, with the mean recovered albedo of the pixels on the plane.
 * Equal quality (``peer_curves``, ``peer_record``), as the paper defines it: each method
   against its own converged answer. The peer's differential composite at 1 .. 64 spp (and
   the same through OIDN with the with-objects render's albedo and normal AOVs) against the
@@ -59,14 +61,14 @@ def differential_composite(l_cam_env: np.ndarray, with_objects, without_objects,
 
 
 def plane_albedos(planes, capture, depth_filled_m: np.ndarray, albedo: np.ndarray, tolerance_m: float = 0.01):
-    """(plane, RGB albedo) per ``realgeometry.Plane``: the mean of ``albedo`` (H x W x 3) over
+    """The RGB albedo of each ``realgeometry.Plane``: the mean of ``albedo`` (H x W x 3) over
     the pixels whose surface lies within ``tolerance_m`` of the plane (0.5 grey if none)."""
     points = backproject(depth_filled_m, capture.intrinsics) @ capture.cam_to_world[:3, :3].T
     points = points + capture.cam_to_world[:3, 3]
     out = []
     for plane in planes:
         near = np.abs((points - plane.centre) @ plane.normal) < tolerance_m
-        out.append((plane, albedo[near].mean(axis=0) if near.any() else np.full(3, 0.5)))
+        out.append(albedo[near].mean(axis=0) if near.any() else np.full(3, 0.5))
     return out
 
 
@@ -94,13 +96,15 @@ class SameInputPeer:
         return e_r[rows, cols]
 
     @classmethod
-    def of(cls, scene, depth_filled_m: np.ndarray, converged, exposure: float, planes=()) -> SameInputPeer:
+    def of(cls, scene, depth_filled_m: np.ndarray, converged, exposure: float, geometry=None) -> SameInputPeer:
         """From a scene (``io.scene_file.Scene``), its filled depth (H x W, m), mixray's
-        converged NumPy ``Buffers`` of it (E_dir_r, E_ind_r, M), the exposure in use and the
-        extended ``planes`` (``realgeometry.Plane``) where mixray uses them."""
+        converged NumPy ``Buffers`` of it (E_dir_r, E_ind_r, M), the exposure in use and, where
+        mixray extends planes, its ``realgeometry.RealGeometry`` (their meshes)."""
         l_cam_env = (scene.capture.color / np.float32(exposure)).astype(np.float32)
         albedo = real_albedo(l_cam_env, cls.real_irradiance(converged))
-        quads = plane_albedos(planes, scene.capture, depth_filled_m, albedo)
+        planes = geometry.planes if geometry is not None else []
+        rgb = plane_albedos(planes, scene.capture, depth_filled_m, albedo)
+        quads = [(v, f, c) for (v, f), c in zip(geometry.plane_meshes(), rgb)] if planes else []
         return cls(
             peer_scene(scene, depth_filled_m, albedo=albedo, planes=quads, max_depth=MAX_DEPTH),
             peer_scene(scene, depth_filled_m, albedo=albedo, objects=False, planes=quads, max_depth=MAX_DEPTH),

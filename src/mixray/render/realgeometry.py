@@ -221,6 +221,7 @@ def dominant_planes(
 # rectangle) and mean radiance; a row of zeros (n = 0) is met by no ray.
 PLANE_COLUMNS = {"normal": 0, "offset": 3, "centre": 4, "axis_u": 7, "axis_v": 10, "radiance": 13}
 PLANE_ROW = 16
+PLANE_MESH_CELLS = 96  # a plane mesh's squares per side (``RealGeometry.plane_meshes``)
 
 
 def plane_table(planes: list[Plane], rows: int):
@@ -317,6 +318,30 @@ class RealGeometry:
             p_hit, p_t, p_radiance = self._trace_planes(origin, direction, active & ~hit)
             hit, t, radiance = hit | p_hit, dr.select(hit, t, p_t), dr.select(hit, radiance, p_radiance)
         return hit, t, dr.select(hit, radiance, 0.0)
+
+    def plane_meshes(self, cells: int = PLANE_MESH_CELLS) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Each plane as the tracer meets it, for a renderer that traces shapes (the
+        same-input peer): its rectangle cut into ``cells`` x ``cells`` squares, less those
+        whose centre the frame sees (it projects onto or in front of the visible surface:
+        the tracer ignores a plane there), as (vertices V x 3, triangles F x 3) in world
+        metres."""
+        grid = np.linspace(-1.0, 1.0, cells + 1)
+        centre = (grid[:-1] + grid[1:]) / 2
+        corner = np.arange((cells + 1) ** 2).reshape(cells + 1, cells + 1)
+        quads = np.stack([corner[:-1, :-1], corner[:-1, 1:], corner[1:, 1:], corner[1:, :-1]], -1).reshape(-1, 4)
+        out = []
+        for plane in self.planes:
+            frame = plane.to_world()[:3]
+
+            def on_plane(v, u, frame=frame):  # rectangle coordinates (rows v, columns u) -> world
+                return np.stack([u.ravel(), v.ravel(), np.zeros(u.size), np.ones(u.size)], 1) @ frame.T
+
+            centres = on_plane(*np.meshgrid(centre, centre, indexing="ij"))
+            _, _, seen = self._pixel(mi.Point3f(centres.T.astype(np.float32)), mi.Bool(True))
+            kept = quads[~np.array(seen)]
+            faces = np.concatenate([kept[:, [0, 1, 2]], kept[:, [0, 2, 3]]]).astype(np.uint32)
+            out.append((on_plane(*np.meshgrid(grid, grid, indexing="ij")).astype(np.float32), faces))
+        return out
 
     def _pixel(self, p_world, active):
         """(nearest pixel, whether inside the image, whether on or in front of the visible
