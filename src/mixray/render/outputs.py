@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -67,8 +68,14 @@ def write_frame(frame, out_dir: str, report: dict, outputs=ALL_OUTPUTS) -> list[
         "filter_sigma.png": lambda p: plot_filter_widths(frame.filter_aovs, p),
     }
     with atomic_outputs(out_dir) as stage:
-        for name in names:
-            writers[name](os.path.join(stage, name))
+        # The image encoders release the GIL: the files are written two at a time. The plot
+        # stays on this thread (Matplotlib is not thread-safe).
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            jobs = [pool.submit(writers[n], os.path.join(stage, n)) for n in names if n != "filter_sigma.png"]
+            if "filter_sigma.png" in names:
+                writers["filter_sigma.png"](os.path.join(stage, "filter_sigma.png"))
+            for job in jobs:
+                job.result()  # a failed write raises here, before the outputs are moved into place
     return [os.path.join(out_dir, n) for n in names]
 
 
