@@ -109,3 +109,30 @@ def test_table_1024spp_matches_fresh_4096spp_within_noise():
     assert rms_ab < 1.10 * explained, (rms_ab, explained)
     d = (ea1 - eb1).ravel()
     assert abs(d.mean()) < 4 * np.sqrt(var_fresh4096) + 4 * d.std(ddof=1) / np.sqrt(d.size)
+
+
+@pytest.mark.parametrize("height", [256, 512, 1024])
+def test_a_compact_sun_is_found_at_every_map_resolution(height):
+    """A disc of 0.8 degrees' radius, inside the rule's 1-degree cone, holding half the power of
+    a uniform sky, centred on a texel corner of lat-long maps of 256-1024 rows, each texel
+    supersampled 4 x 4: at 256 rows its light spreads over 12 whole texels of 0.7 degrees
+    (1.5e-3 sr, more than the cone's 9.6e-4 sr, as the outdoor scene's sun does in its
+    512 x 256 probe), and it is still a sun; a disc of 3 degrees' radius (a soft box's size)
+    is none at any resolution."""
+    from mixray.render.environment import latlong_to_direction
+
+    def sky_with_disc(radius_deg: float) -> np.ndarray:
+        h, w = height, 2 * height
+        k = 4
+        v, u = (np.arange(h * k) + 0.5) / (h * k), (np.arange(w * k) + 0.5) / (w * k)
+        uu, vv = np.meshgrid(u, v)
+        d = np.stack(latlong_to_direction(uu, vv), -1)
+        centre = np.array(latlong_to_direction(np.array(154 / 512), np.array(77 / 256)), float)  # a corner
+        inside = d @ centre > np.cos(np.radians(radius_deg))
+        cap = 2 * np.pi * (1 - np.cos(np.radians(radius_deg)))
+        lum = np.where(inside, 4 * np.pi / cap, 1.0)  # the disc's power: the sky's
+        texel = lum.reshape(h, k, w, k).mean(axis=(1, 3)).astype(np.float32)
+        return np.repeat(texel[..., None], 3, axis=2)
+
+    assert detect_sun(sky_with_disc(0.8)) is not None
+    assert detect_sun(sky_with_disc(3.0)) is None

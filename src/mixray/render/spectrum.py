@@ -12,11 +12,21 @@ from .environment import LUMINANCE
 from .fourier import edge_weighted_band
 
 # A sun: the texels within SUN_FRACTION of the brightest's luminance, where they hold at
-# least SUN_MIN_SHARE of the map's power within at most SUN_MAX_SOLID_ANGLE (sr, a cone of
-# 1 degree's radius).
+# least SUN_MIN_SHARE of the map's power within at most the solid angle of a cone of
+# SUN_MAX_RADIUS_DEG grown by one texel diagonal (``sun_max_solid_angle``: a map holds a
+# sun no finer than its texels).
 SUN_FRACTION = 0.01
 SUN_MIN_SHARE = 0.1
-SUN_MAX_SOLID_ANGLE = 2 * math.pi * (1 - math.cos(math.radians(1.0)))
+SUN_MAX_RADIUS_DEG = 1.0
+
+
+def sun_max_solid_angle(height: int, width: int) -> float:
+    """The largest solid angle (sr) a sun may cover in a lat-long map of ``height`` x
+    ``width`` texels: a cone of SUN_MAX_RADIUS_DEG grown by one texel's diagonal at the
+    equator, since a compact sun spreads over whole texels (a 512 x 256 probe's texel is
+    0.7 degrees)."""
+    diagonal = math.hypot(math.pi / height, 2 * math.pi / width)
+    return 2 * math.pi * (1 - math.cos(math.radians(SUN_MAX_RADIUS_DEG) + diagonal))
 
 
 @disk_cached
@@ -86,6 +96,6 @@ def detect_sun(radiance: np.ndarray) -> float | None:
     sin_theta = np.repeat(np.sin(np.pi * (np.arange(h) + 0.5) / h), w)
     solid_angle = sin_theta * (2 * np.pi / w) * (np.pi / h)  # per texel, sr
     power = lum * solid_angle
-    if power[inside].sum() < SUN_MIN_SHARE * power.sum() or solid_angle[inside].sum() > SUN_MAX_SOLID_ANGLE:
+    if power[inside].sum() < SUN_MIN_SHARE * power.sum() or solid_angle[inside].sum() > sun_max_solid_angle(h, w):
         return None
     return 0.5 * (float(lum[inside].min()) + float(lum[outside].max()))
