@@ -170,8 +170,9 @@ def peer_scene(
     """The Mitsuba peer of a scene (``io.scene_file.Scene``) as mixray knows it: the filled
     depth map as a mesh (``depth_mesh``), the virtual objects (unless ``objects`` is False),
     ``planes`` ((vertices, triangles, RGB albedo): hybrid mode's extended planes where the
-    tracer meets them, ``RealGeometry.plane_meshes``, two-sided as there), the environment, Mitsuba ``path`` at ``max_depth`` (3: the bench's
-    peer; -1: every bounce, as ``eval.same_input`` runs it against a truth of every bounce),
+    tracer meets them, ``RealGeometry.plane_meshes``, two-sided as there), the environment,
+    Mitsuba ``path`` at ``max_depth`` (3: the bench's peer; -1: every bounce, as
+    ``eval.same_input`` runs it against a truth of every bounce),
     seen by the capture's pinhole camera. The one builder of the peer for ``bench`` (its
     timings), ``eval.same_input`` and ``scripts/peer_render.py``."""
     intr, (h, w) = scene.capture.intrinsics, scene.capture.shape

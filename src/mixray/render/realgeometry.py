@@ -325,22 +325,22 @@ class RealGeometry:
         whose centre the frame sees (it projects onto or in front of the visible surface:
         the tracer ignores a plane there), as (vertices V x 3, triangles F x 3) in world
         metres."""
+
+        def local(coords):  # homogeneous rectangle points (u, v, 0, 1), rows along v, u fastest
+            v, u = np.meshgrid(coords, coords, indexing="ij")
+            return np.stack([u.ravel(), v.ravel(), np.zeros(u.size), np.ones(u.size)], 1)
+
         grid = np.linspace(-1.0, 1.0, cells + 1)
-        centre = (grid[:-1] + grid[1:]) / 2
+        corners, centres = local(grid), local((grid[:-1] + grid[1:]) / 2)
         corner = np.arange((cells + 1) ** 2).reshape(cells + 1, cells + 1)
         quads = np.stack([corner[:-1, :-1], corner[:-1, 1:], corner[1:, 1:], corner[1:, :-1]], -1).reshape(-1, 4)
         out = []
         for plane in self.planes:
-            frame = plane.to_world()[:3]
-
-            def on_plane(v, u, frame=frame):  # rectangle coordinates (rows v, columns u) -> world
-                return np.stack([u.ravel(), v.ravel(), np.zeros(u.size), np.ones(u.size)], 1) @ frame.T
-
-            centres = on_plane(*np.meshgrid(centre, centre, indexing="ij"))
-            _, _, seen = self._pixel(mi.Point3f(centres.T.astype(np.float32)), mi.Bool(True))
+            frame = plane.to_world()[:3].T
+            _, _, seen = self._pixel(mi.Point3f((centres @ frame).T.astype(np.float32)), mi.Bool(True))
             kept = quads[~np.array(seen)]
             faces = np.concatenate([kept[:, [0, 1, 2]], kept[:, [0, 2, 3]]]).astype(np.uint32)
-            out.append((on_plane(*np.meshgrid(grid, grid, indexing="ij")).astype(np.float32), faces))
+            out.append(((corners @ frame).astype(np.float32), faces))
         return out
 
     def _pixel(self, p_world, active):

@@ -254,13 +254,14 @@ def shade_virtual_hit(ray, real, virtual, light: HitLight):
     lit = hit & (cos_env > 0)
     origin = offset_origin(si.p, n, si.t)
     blocked_v = dr.isfinite(virtual.hit_distance(mi.Ray3f(origin, d_env), lit))
-    shadow = (d_env, lit & ~blocked_v, None)
     if light.u_bounce is None:
-        (blocked_r, _, _), bounce = real.trace_rays(origin, [shadow])[0], mi.Color3f(0.0)
-    else:
+        blocked_r, _ = real.occlusion(origin, d_env, lit & ~blocked_v)
+        bounce = mi.Color3f(0.0)
+    else:  # the shadow and bounce rays march in one loop
         d_bounce = mi.Frame3f(n).to_world(mi.warp.square_to_cosine_hemisphere(light.u_bounce))
         t_v = virtual.hit_distance(mi.Ray3f(origin, d_bounce), hit)
-        (blocked_r, _, _), (hit_r, t_r, l_real) = real.trace_rays(origin, [shadow, (d_bounce, hit, None)])
+        shadow, own_bounce = (d_env, lit & ~blocked_v, None), (d_bounce, hit, None)
+        (blocked_r, _, _), (hit_r, t_r, l_real) = real.trace_rays(origin, [shadow, own_bounce])
         bounce = dr.select(hit_r & (t_r < t_v), k_d * l_real, mi.Color3f(0.0))
     visible = lit & ~blocked_v & ~blocked_r
     return dr.select(visible, k_d * l_env * (cos_env / (np.pi * pdf_env)), mi.Color3f(0.0)) + bounce
