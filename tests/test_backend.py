@@ -53,3 +53,85 @@ def test_cuda_without_gpu_fails_clearly():
     with pytest.raises(backend.BackendError, match="cuda"):
         backend.use("cuda")
     backend.use("cpu")
+
+
+def _own_llvm_target() -> backend.LLVMTarget | None:
+    """Dr.Jit's own target on this machine, read in a child that keeps it."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import json, dataclasses, mixray.backend as b; b.use('cpu'); t = b.llvm_target(); "
+        "print(json.dumps(dataclasses.asdict(t) if t else None))"
+    )
+    env = dict(os.environ, MIXRAY_LLVM_TARGET="default")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    fields = json.loads(out.stdout.strip().splitlines()[-1])
+    return backend.LLVMTarget(**fields) if fields else None
+
+
+def test_fast_gathers_are_asked_for_only_where_llvm_would_scalarise_them():
+    """The target kernels compile for in this process is Dr.Jit's own (read in a child with
+    MIXRAY_LLVM_TARGET=default) with the rule applied: on x86 with AVX2, without AVX-512
+    and without +fast-gather, +fast-gather is added once; the CPU and the vector width never
+    change; elsewhere, or with the variable set to default here too, nothing changes."""
+    import os
+
+    backend.use("cpu")
+    own, now = _own_llvm_target(), backend.llvm_target()
+    if own is None:
+        pytest.skip("drjit-core does not report its LLVM target here")
+    assert (now.cpu, now.vector_width) == (own.cpu, own.vector_width)
+    features = own.features.split(",")
+    scalarised = "+avx2" in features and "+avx512f" not in features and "+fast-gather" not in features
+    if scalarised and os.environ.get("MIXRAY_LLVM_TARGET", "auto") != "default":
+        assert now.features == own.features + ",+fast-gather"
+    else:
+        assert now == own
+
+
+def test_the_vector_width_cannot_change_under_mitsuba():
+    """Kernels of another width than the variant started with miss every virtual object
+    (Mitsuba chose its ray-tracing entry points for that width), so it is refused."""
+    from dataclasses import replace
+
+    backend.use("cpu")
+    now = backend.llvm_target()
+    if now is None:
+        pytest.skip("drjit-core does not report its LLVM target here")
+    with pytest.raises(ValueError, match="vector width"):
+        backend.set_llvm_target(replace(now, vector_width=2 * now.vector_width))
+    assert backend.llvm_target() == now
+
+
+def test_kernels_agree_across_llvm_targets():
+    """A gather-and-arithmetic kernel gives bit-identical values compiled for Dr.Jit's own
+    target and for the tuned one (integer gathers, and float operations that round alike
+    at any vector width), so the target changes speed, not answers."""
+    import drjit as dr
+    import mitsuba as mi
+
+    backend.use("cpu")
+    tuned = backend.llvm_target()
+    own = _own_llvm_target()
+    if own is None or own == tuned:
+        pytest.skip("one LLVM target only on this machine")
+
+    def kernel():
+        table = dr.arange(mi.Float, 1000) * 0.37 + 1.0
+        index = mi.UInt32((dr.arange(mi.UInt32, 4099) * 2654435761) % 1000)
+        x = dr.gather(mi.Float, table, index, index % 7 != 0)
+        y = dr.sqrt(x) * 3.0 - dr.rcp(x + 1.0)
+        dr.eval(y)
+        return y.numpy()
+
+    try:
+        backend.set_llvm_target(own)
+        a = kernel()
+        backend.set_llvm_target(tuned)
+        b = kernel()
+    finally:
+        backend.set_llvm_target(tuned)
+    assert (a == b).all()

@@ -9,9 +9,11 @@ before drjit is imported anywhere. This module must therefore be imported before
 
 from __future__ import annotations
 
+import ctypes
 import glob
 import os
 import re
+from dataclasses import dataclass
 
 MIN_LLVM_MAJOR = 16
 
@@ -27,6 +29,11 @@ _SEARCH_GLOBS = (
 )
 
 VARIANTS = {"cpu": "llvm_ad_rgb", "cuda": "cuda_ad_rgb"}
+
+# On an x86 CPU with AVX2 but without AVX-512 LLVM scalarises every masked gather unless the
+# target says gathers are fast (Skylake and later do; AMD Zen and older Intel do not): the
+# march's texel reads then cost a branch and a load per lane (docs/method/kernels.md).
+_FAST_GATHER = "+fast-gather"
 
 
 class BackendError(RuntimeError):
@@ -92,7 +99,78 @@ def use(device: str = "cpu") -> str:
                 f"Mitsuba could not start variant {variant}: {exc}"
             ) from exc
         raise BackendError(f"Mitsuba could not start variant {variant}: {exc}") from exc
+    if device == "cpu":
+        tune_llvm_target()
     return variant
+
+
+@dataclass(frozen=True)
+class LLVMTarget:
+    """What Dr.Jit's LLVM backend compiles kernels for: the CPU name, LLVM's feature string
+    and the lanes per vector."""
+
+    cpu: str
+    features: str
+    vector_width: int
+
+
+def _drjit_core():
+    """drjit-core's library, for its LLVM target functions (C++ symbols that Dr.Jit's
+    Python module does not wrap); None where it or they cannot be found."""
+    import drjit as dr
+
+    try:
+        lib = ctypes.CDLL(os.path.join(dr.__path__[0], "libdrjit-core.so"))
+        getters = lib._Z19jit_llvm_target_cpuv, lib._Z24jit_llvm_target_featuresv, lib._Z21jit_llvm_vector_widthv
+        setter = lib._Z19jit_llvm_set_targetPKcS0_j
+    except (OSError, AttributeError):
+        return None
+    for getter, restype in zip(getters, (ctypes.c_char_p, ctypes.c_char_p, ctypes.c_uint32)):
+        getter.restype, getter.argtypes = restype, []
+    setter.restype, setter.argtypes = None, [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_uint32]
+    return lib
+
+
+def llvm_target() -> LLVMTarget | None:
+    """The LLVM backend's current target, or None where drjit-core does not say."""
+    lib = _drjit_core()
+    if lib is None or not lib._Z19jit_llvm_target_cpuv():
+        return None
+    return LLVMTarget(
+        lib._Z19jit_llvm_target_cpuv().decode(),
+        lib._Z24jit_llvm_target_featuresv().decode(),
+        int(lib._Z21jit_llvm_vector_widthv()),
+    )
+
+
+def tune_llvm_target() -> LLVMTarget | None:
+    """Where LLVM would scalarise gathers (x86 with AVX2, without AVX-512 and without
+    ``+fast-gather``), let it emit the hardware's; ``MIXRAY_LLVM_TARGET=default`` keeps
+    Dr.Jit's target. Returns the target kernels compile for from now on (None where
+    drjit-core does not say)."""
+    target = llvm_target()
+    if target is None or os.environ.get("MIXRAY_LLVM_TARGET", "auto") == "default":
+        return target
+    features = target.features.split(",")
+    if "+avx2" not in features or "+avx512f" in features or _FAST_GATHER in features:
+        return target
+    return set_llvm_target(LLVMTarget(target.cpu, f"{target.features},{_FAST_GATHER}", target.vector_width))
+
+
+def set_llvm_target(target: LLVMTarget) -> LLVMTarget | None:
+    """Compile the kernels not compiled yet for ``target`` (Dr.Jit keys its kernel cache
+    on the target too); returns the backend's target after it. The vector width must stay:
+    Mitsuba picks its ray-tracing entry points for the width its variant started with, and
+    kernels of another width miss every virtual object."""
+    lib, current = _drjit_core(), llvm_target()
+    if lib is None or current is None:
+        return current
+    if target.vector_width != current.vector_width:
+        raise ValueError(
+            f"vector width {target.vector_width} != {current.vector_width}: Mitsuba's ray tracing needs the latter"
+        )
+    lib._Z19jit_llvm_set_targetPKcS0_j(target.cpu.encode(), target.features.encode(), target.vector_width)
+    return llvm_target()
 
 
 def ensure_variant() -> str:

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, replace
 import drjit as dr
 import mitsuba as mi
 
+from .. import backend
 from ..io.scene_file import load_scene
 from ..render.pipeline import Renderer
 from ..render.realgeometry import GeometrySettings, mode_label, parse_modes
@@ -341,5 +342,12 @@ def full_bench(scene_path, settings: BenchSettings, progress=None) -> dict:
         result.update(scaling(str(scene_path), settings.device, progress))
     load.append(os.getloadavg()[0])
     result["machine"] = f"{os.cpu_count()} CPU cores, Dr.Jit {mi.variant()}"
+    target = backend.llvm_target() if mi.variant().startswith("llvm") else None
+    if target is not None:  # what the kernels were compiled for (backend.tune_llvm_target)
+        result["llvm_target"] = {
+            "cpu": target.cpu,
+            "vector_width": target.vector_width,
+            "fast_gather": "+fast-gather" in target.features.split(","),
+        }
     result["load_average_1min"] = {"start": load[0], "end": load[1]}
     return result
