@@ -121,6 +121,22 @@ def time_to_reach(curve: list[dict], target_rmse: float) -> tuple[float, bool]:
     return t, target_rmse < min(c["rmse"] for c in curve)
 
 
+def virtual_surface_rays(buffers, rays_per_pixel: int = 64, seed: int = 5):
+    """(world origins mi.Point3f, unit directions mi.Vector3f) of ``rays_per_pixel``
+    cosine-distributed rays from every fully virtual pixel's surface (``buffers``: a
+    frame's ``Buffers``), the origins 2 mm off the surface; None where no pixel is virtual."""
+    virtual = (buffers.M < 1e-6).ravel()
+    if not virtual.any():
+        return None
+    pos = np.repeat(buffers.position.reshape(-1, 3)[virtual], rays_per_pixel, 0)
+    nrm = np.repeat(buffers.normal.reshape(-1, 3)[virtual], rays_per_pixel, 0)
+    to_mi = lambda a: mi.Vector3f(*(mi.Float(a[:, i].astype(np.float32)) for i in range(3)))  # noqa: E731
+    n = to_mi(nrm)
+    rng = mi.PCG32(len(pos), initstate=seed)
+    d = mi.Frame3f(n).to_world(mi.warp.square_to_cosine_hemisphere(mi.Point2f(rng.next_float32(), rng.next_float32())))
+    return mi.Point3f(to_mi(pos)) + n * 2e-3, d
+
+
 def occlusion_agreement(renderer: Renderer, gt, buffers: dict, rays_per_pixel: int = 64, seed: int = 5) -> dict:
     """Where mixray's real world (the march, or the real shapes of the scene's
     ``real_geometry`` mode) and the true real geometry disagree, seen from the virtual
@@ -129,23 +145,17 @@ def occlusion_agreement(renderer: Renderer, gt, buffers: dict, rays_per_pixel: i
     ``missed_occluders``: fraction of rays the truth blocks and the march lets through (real
     surfaces off-screen or hidden behind others), the leading cause of too-bright virtual
     objects; ``false_occluders``: the reverse (the depth map's surfaces taken as solid)."""
-    virtual = (buffers.M < 1e-6).ravel()
-    if not virtual.any():
+    rays = virtual_surface_rays(buffers, rays_per_pixel, seed)
+    if rays is None:
         return {"rays": 0, "missed_occluders": None, "false_occluders": None}
-    pos = np.repeat(buffers.position.reshape(-1, 3)[virtual], rays_per_pixel, 0)
-    nrm = np.repeat(buffers.normal.reshape(-1, 3)[virtual], rays_per_pixel, 0)
-    to_mi = lambda a: mi.Vector3f(*(mi.Float(a[:, i].astype(np.float32)) for i in range(3)))  # noqa: E731
-    n = to_mi(nrm)
-    rng = mi.PCG32(len(pos), initstate=seed)
-    d = mi.Frame3f(n).to_world(mi.warp.square_to_cosine_hemisphere(mi.Point2f(rng.next_float32(), rng.next_float32())))
-    origin = mi.Point3f(to_mi(pos)) + n * 2e-3
+    origin, d = rays
     ss_hit, _ = renderer.real_world.occlusion(origin, d, mi.Bool(True))
     real = groundtruth.real_scene(gt)  # kept alive until the lazy ray_test result is evaluated
     true_hit = real.ray_test(mi.Ray3f(origin, d))
     dr.eval(ss_hit, true_hit)
     ss_hit, true_hit = np.array(ss_hit), np.array(true_hit)
     return {
-        "rays": int(len(pos)),
+        "rays": int(len(ss_hit)),
         "true_occluded": float(true_hit.mean()),
         "mixray_occluded": float(ss_hit.mean()),
         "missed_occluders": float((true_hit & ~ss_hit).mean()),
