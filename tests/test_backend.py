@@ -135,3 +135,10 @@ def test_kernels_agree_across_llvm_targets():
     finally:
         backend.set_llvm_target(tuned)
     assert (a == b).all()
+
+
+def test_a_bad_llvm_target_choice_is_named(monkeypatch):
+    """MIXRAY_LLVM_TARGET takes 'auto' or 'default'; anything else stops with the variable named."""
+    monkeypatch.setenv("MIXRAY_LLVM_TARGET", "fast")
+    with pytest.raises(backend.BackendError, match="MIXRAY_LLVM_TARGET"):
+        backend.tune_llvm_target()

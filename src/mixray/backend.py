@@ -148,8 +148,11 @@ def tune_llvm_target() -> LLVMTarget | None:
     ``+fast-gather``), let it emit the hardware's; ``MIXRAY_LLVM_TARGET=default`` keeps
     Dr.Jit's target. Returns the target kernels compile for from now on (None where
     drjit-core does not say)."""
+    choice = os.environ.get("MIXRAY_LLVM_TARGET", "auto")
+    if choice not in ("auto", "default"):
+        raise BackendError(f"MIXRAY_LLVM_TARGET={choice!r}: expected 'auto' or 'default'")
     target = llvm_target()
-    if target is None or os.environ.get("MIXRAY_LLVM_TARGET", "auto") == "default":
+    if target is None or choice == "default":
         return target
     features = target.features.split(",")
     if "+avx2" not in features or "+avx512f" in features or _FAST_GATHER in features:
