@@ -8,6 +8,7 @@ drift falls on both alike; prints each target's warm frame times and their media
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -19,8 +20,6 @@ def main() -> int:
     parser.add_argument("scene", nargs="?", default="src/mixray/data/desk/scene.toml")
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
-    import os
-
     os.environ["MIXRAY_LLVM_TARGET"] = "default"  # start from Dr.Jit's own choice
     backend.use("cpu")
     import drjit as dr

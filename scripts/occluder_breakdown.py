@@ -44,13 +44,9 @@ def main() -> int:
     geometry = renderer.real_geometry
     if geometry is not None:  # what answers where the march misses, in the tracer's order
         missed = ~parts["march"]
-        if geometry.mesh_scene is not None:
-            t0 = geometry.settings.min_distance_m
-            si_mesh = geometry.mesh_scene.ray_intersect(mi.Ray3f(origin + d * t0, d), active=missed)
-            parts["depth mesh"] = missed & si_mesh.is_valid()
-            missed = missed & ~parts["depth mesh"]
+        parts["depth mesh"] = geometry.trace_mesh(origin, d, missed)[0]
         if geometry.planes:
-            parts["planes"] = geometry._trace_planes(origin, d, missed)[0]
+            parts["planes"] = geometry.trace_planes(origin, d, missed & ~parts["depth mesh"])[0]
     shape_bits = dr.reinterpret_array(mi.UInt32, si.shape)
     dr.eval(si.t, shape_bits, ours, *parts.values())
     truth, ours = np.array(si.is_valid()), np.array(ours)

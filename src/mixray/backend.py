@@ -10,6 +10,7 @@ before drjit is imported anywhere. This module must therefore be imported before
 from __future__ import annotations
 
 import ctypes
+import functools
 import glob
 import os
 import re
@@ -113,7 +114,12 @@ class LLVMTarget:
     features: str
     vector_width: int
 
+    def has(self, feature: str) -> bool:
+        """Whether ``features`` holds ``feature`` ("+avx2", "-avx512f", ...) as one entry."""
+        return feature in self.features.split(",")
 
+
+@functools.lru_cache(maxsize=1)
 def _drjit_core():
     """drjit-core's library, for its LLVM target functions (C++ symbols that Dr.Jit's
     Python module does not wrap); None where it or they cannot be found."""
@@ -134,13 +140,10 @@ def _drjit_core():
 def llvm_target() -> LLVMTarget | None:
     """The LLVM backend's current target, or None where drjit-core does not say."""
     lib = _drjit_core()
-    if lib is None or not lib._Z19jit_llvm_target_cpuv():
+    cpu = lib._Z19jit_llvm_target_cpuv() if lib is not None else None
+    if not cpu:
         return None
-    return LLVMTarget(
-        lib._Z19jit_llvm_target_cpuv().decode(),
-        lib._Z24jit_llvm_target_featuresv().decode(),
-        int(lib._Z21jit_llvm_vector_widthv()),
-    )
+    return LLVMTarget(cpu.decode(), lib._Z24jit_llvm_target_featuresv().decode(), int(lib._Z21jit_llvm_vector_widthv()))
 
 
 def tune_llvm_target() -> LLVMTarget | None:
@@ -154,8 +157,7 @@ def tune_llvm_target() -> LLVMTarget | None:
     target = llvm_target()
     if target is None or choice == "default":
         return target
-    features = target.features.split(",")
-    if "+avx2" not in features or "+avx512f" in features or _FAST_GATHER in features:
+    if not target.has("+avx2") or target.has("+avx512f") or target.has(_FAST_GATHER):
         return target
     return set_llvm_target(LLVMTarget(target.cpu, f"{target.features},{_FAST_GATHER}", target.vector_width))
 

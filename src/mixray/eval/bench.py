@@ -347,7 +347,7 @@ def full_bench(scene_path, settings: BenchSettings, progress=None) -> dict:
         result["llvm_target"] = {
             "cpu": target.cpu,
             "vector_width": target.vector_width,
-            "fast_gather": "+fast-gather" in target.features.split(","),
+            "fast_gather": target.has("+fast-gather"),
         }
     result["load_average_1min"] = {"start": load[0], "end": load[1]}
     return result

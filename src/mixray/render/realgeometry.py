@@ -299,8 +299,16 @@ class RealGeometry:
 
     def trace(self, origin, direction, active):
         """(hit, distance in metres or +inf, radiance towards the origin in env units) of
-        world rays: the mesh (hits nearer than ``min_distance_m`` skipped: the ray's
-        own surface), then, for the rays it lets through, the planes."""
+        world rays: the mesh, then, for the rays it lets through, the planes."""
+        hit, t, radiance = self.trace_mesh(origin, direction, active)
+        if self._plane_table is not None:
+            p_hit, p_t, p_radiance = self.trace_planes(origin, direction, active & ~hit)
+            hit, t, radiance = hit | p_hit, dr.select(hit, t, p_t), dr.select(hit, radiance, p_radiance)
+        return hit, t, dr.select(hit, radiance, 0.0)
+
+    def trace_mesh(self, origin, direction, active):
+        """The mesh's answer (hit, distance in metres or +inf, radiance in env units), hits
+        nearer than ``min_distance_m`` skipped (the ray's own surface); no hit without a mesh."""
         hit, t, radiance = mi.Bool(False), mi.Float(dr.inf), mi.Color3f(0.0)
         if self.mesh_scene is not None:
             t0 = self.settings.min_distance_m
@@ -314,10 +322,7 @@ class RealGeometry:
             if self.fused is not None:  # the frame's pixel where it sees the hit, else the fused colour
                 fused = self.fused.eval_attribute_3("vertex_color", si, hit & ~seen)
                 radiance = dr.select(seen, radiance, mi.Color3f(fused))
-        if self._plane_table is not None:
-            p_hit, p_t, p_radiance = self._trace_planes(origin, direction, active & ~hit)
-            hit, t, radiance = hit | p_hit, dr.select(hit, t, p_t), dr.select(hit, radiance, p_radiance)
-        return hit, t, dr.select(hit, radiance, 0.0)
+        return hit, t, radiance
 
     def plane_meshes(self, cells: int = PLANE_MESH_CELLS) -> list[tuple[np.ndarray, np.ndarray]]:
         """Each plane as the tracer meets it, for a renderer that traces shapes (the
@@ -353,7 +358,7 @@ class RealGeometry:
         z_far = dr.gather(mi.Float, rm.z_far, pixel, inside)
         return pixel, inside, inside & (p.z <= z_far + rm.settings.thickness_m)
 
-    def _trace_planes(self, origin, direction, active):
+    def trace_planes(self, origin, direction, active):
         """The planes' answer: the nearest hit of a plane that stands for unseen geometry
         (one that does not project onto or in front of the visible surface) and that the
         ray does not leave (an origin within twice the RANSAC distance of it: the fit's own
